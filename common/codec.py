@@ -1,0 +1,272 @@
+"""One msgpack codec for every message.
+
+Wire format: a msgpack map ``{"type": <class name>, "v": <schema version>,
+"f": {<field>: <value>}}``. Arrays travel as ``{"nd": dtype-string, "s": shape,
+"b": raw little-endian bytes}``. Decoding validates, for every field: presence,
+scalar type, array dtype, array shape, finiteness, and a size cap; the error
+names the message, the field, what was expected and what arrived.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+
+import msgpack
+import numpy as np
+
+__all__ = [
+    "SCHEMA_VERSION",
+    "MAX_MESSAGE_BYTES",
+    "MAX_ARRAY_ELEMENTS",
+    "DecodeError",
+    "array_field",
+    "register",
+    "encode",
+    "decode",
+    "validate",
+    "MESSAGE_TYPES",
+]
+
+SCHEMA_VERSION = 1
+#: Largest accepted message (bytes): a 200k-point cloud with view directions is ~10 MB.
+MAX_MESSAGE_BYTES = 256 * 1024 * 1024
+#: Largest accepted array (elements): 10 million points x 3.
+MAX_ARRAY_ELEMENTS = 30_000_000
+
+MESSAGE_TYPES: dict[str, type] = {}
+
+
+class DecodeError(ValueError):
+    """A message could not be decoded; the text names field, expected and received."""
+
+
+def array_field(dtype: str, shape: tuple, *, optional: bool = False, finite: bool = True,
+                default=dataclasses.MISSING):
+    """Declare an ndarray field: ``shape`` uses ``None`` for a free dimension."""
+    meta = {"array": (np.dtype(dtype).str, tuple(shape), finite, optional)}
+    if optional and default is dataclasses.MISSING:
+        default = None
+    if default is dataclasses.MISSING:
+        return dataclasses.field(metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def register(cls):
+    """Class decorator: make ``cls`` a frozen, registered message type."""
+    cls = dataclasses.dataclass(frozen=True, eq=False)(cls)
+    MESSAGE_TYPES[cls.__name__] = cls
+    cls.SCHEMA_VERSION = SCHEMA_VERSION
+    return cls
+
+
+def _describe(value) -> str:
+    if isinstance(value, np.ndarray):
+        return f"array dtype={value.dtype} shape={value.shape}"
+    if isinstance(value, dict):
+        return f"map with keys {sorted(map(str, value))[:8]}"
+    if isinstance(value, (bytes, bytearray)):
+        return f"{len(value)} bytes"
+    text = repr(value)
+    return f"{type(value).__name__} {text[:60]}"
+
+
+def _check_array(arr: np.ndarray, where: str, spec) -> np.ndarray:
+    dtype, shape, finite, _ = spec
+    if arr.dtype.str != np.dtype(dtype).str:
+        raise DecodeError(f"{where}: expected dtype {np.dtype(dtype)}, got {arr.dtype}")
+    if arr.ndim != len(shape) or any(s is not None and s != a
+                                     for s, a in zip(shape, arr.shape, strict=True)):
+        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+        raise DecodeError(f"{where}: expected shape {want}, got {arr.shape}")
+    if arr.size > MAX_ARRAY_ELEMENTS:
+        raise DecodeError(f"{where}: expected at most {MAX_ARRAY_ELEMENTS} elements, "
+                          f"got {arr.size}")
+    if finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        bad = int((~np.isfinite(arr)).sum())
+        raise DecodeError(f"{where}: expected finite values, got {bad} NaN/Inf value(s)")
+    return arr
+
+
+def _hint_ok(value, hint) -> bool:
+    origin = typing.get_origin(hint)
+    if hint is typing.Any:
+        return True
+    if origin in (typing.Union, types.UnionType):
+        return any(_hint_ok(value, h) for h in typing.get_args(hint))
+    if hint is type(None):
+        return value is None
+    if hint is float:
+        return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+            math.isfinite(float(value))
+    if hint is int:
+        return isinstance(value, int) and not isinstance(value, bool)
+    if hint is bool:
+        return isinstance(value, bool)
+    if hint is str:
+        return isinstance(value, str)
+    if origin in (list, tuple):
+        return isinstance(value, (list, tuple)) and all(
+            _hint_ok(v, (typing.get_args(hint) or (typing.Any,))[0]) for v in value)
+    if origin is dict or hint is dict:
+        return isinstance(value, dict)
+    if isinstance(hint, type) and hint.__name__ in MESSAGE_TYPES:
+        return isinstance(value, hint)
+    return True
+
+
+def validate(msg) -> None:
+    """Validate an in-memory message (the same checks decoding makes)."""
+    cls = type(msg)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        value = getattr(msg, f.name)
+        where = f"{cls.__name__}.{f.name}"
+        spec = f.metadata.get("array")
+        if spec is not None:
+            if value is None and spec[3]:
+                continue
+            if not isinstance(value, np.ndarray):
+                raise DecodeError(f"{where}: expected an array, got {_describe(value)}")
+            _check_array(value, where, spec)
+        elif not _hint_ok(value, hints[f.name]):
+            raise DecodeError(f"{where}: expected {hints[f.name]}, got {_describe(value)}")
+
+
+def _to_wire(value):
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {"type": type(value).__name__, "v": SCHEMA_VERSION,
+                "f": {f.name: _to_wire(getattr(value, f.name))
+                      for f in dataclasses.fields(value)}}
+    if isinstance(value, np.ndarray):
+        arr = np.ascontiguousarray(value)
+        if arr.dtype.byteorder == ">":
+            arr = arr.astype(arr.dtype.newbyteorder("<"))
+        return {"nd": arr.dtype.str, "s": list(arr.shape), "b": arr.tobytes()}
+    if isinstance(value, (list, tuple)):
+        return [_to_wire(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _to_wire(v) for k, v in value.items()}
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def encode(msg) -> bytes:
+    """Validate and encode a registered message to bytes."""
+    if type(msg).__name__ not in MESSAGE_TYPES:
+        raise TypeError(f"encode: expected a registered message, got {type(msg).__name__}")
+    validate(msg)
+    return msgpack.packb(_to_wire(msg), use_bin_type=True)
+
+
+def _array_from_wire(obj, where: str, spec) -> np.ndarray:
+    if not isinstance(obj, dict) or set(obj) != {"nd", "s", "b"}:
+        raise DecodeError(f"{where}: expected an array map {{nd, s, b}}, got {_describe(obj)}")
+    dtype_s, shape, raw = obj["nd"], obj["s"], obj["b"]
+    try:
+        dtype = np.dtype(dtype_s)
+    except TypeError as exc:
+        raise DecodeError(f"{where}: expected a numpy dtype string, got {dtype_s!r}") from exc
+    if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise DecodeError(f"{where}: expected a shape list of non-negative ints, got {shape!r}")
+    if not isinstance(raw, bytes):
+        raise DecodeError(f"{where}: expected raw bytes, got {_describe(raw)}")
+    n = math.prod(shape)
+    if n > MAX_ARRAY_ELEMENTS:
+        raise DecodeError(f"{where}: expected at most {MAX_ARRAY_ELEMENTS} elements, "
+                          f"got a declared shape {tuple(shape)} ({n} elements)")
+    if dtype.hasobject or n * dtype.itemsize != len(raw):
+        raise DecodeError(f"{where}: declared dtype {dtype} shape {tuple(shape)} needs "
+                          f"{n * dtype.itemsize} bytes, got {len(raw)}")
+    arr = np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
+    return _check_array(arr, where, spec)
+
+
+def _from_wire(obj, expected: str | None = None, where: str = "message"):
+    if not isinstance(obj, dict) or not {"type", "v", "f"} <= set(obj):
+        raise DecodeError(f"{where}: expected a message map {{type, v, f}}, got {_describe(obj)}")
+    name, version, fields = obj["type"], obj["v"], obj["f"]
+    if not isinstance(name, str) or name not in MESSAGE_TYPES:
+        raise DecodeError(f"{where}: expected one of {sorted(MESSAGE_TYPES)}, got type {name!r}")
+    if expected is not None and name != expected:
+        raise DecodeError(f"{where}: expected a {expected} message, got {name}")
+    if version != SCHEMA_VERSION:
+        raise DecodeError(f"{name}: expected schema version {SCHEMA_VERSION}, got {version!r}")
+    if not isinstance(fields, dict):
+        raise DecodeError(f"{name}: expected a field map, got {_describe(fields)}")
+    cls = MESSAGE_TYPES[name]
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(fields) - set(known)
+    if unknown:
+        raise DecodeError(f"{name}: unexpected field(s) {sorted(map(str, unknown))}")
+    kwargs = {}
+    for fname, f in known.items():
+        w = f"{name}.{fname}"
+        if fname not in fields:
+            if f.default is not dataclasses.MISSING:
+                continue
+            raise DecodeError(f"{w}: expected a value, the field is missing")
+        value = fields[fname]
+        spec = f.metadata.get("array")
+        if spec is not None:
+            kwargs[fname] = None if (value is None and spec[3]) else _array_from_wire(value, w, spec)
+            continue
+        hint = hints[fname]
+        sub = _nested_type(hint)
+        if sub is not None and value is not None:
+            if typing.get_origin(hint) in (list, tuple):
+                if not isinstance(value, list):
+                    raise DecodeError(f"{w}: expected a list of {sub}, got {_describe(value)}")
+                kwargs[fname] = [_from_wire(v, sub, f"{w}[{i}]") for i, v in enumerate(value)]
+            else:
+                kwargs[fname] = _from_wire(value, sub, w)
+            continue
+        if isinstance(value, list) and typing.get_origin(hint) is tuple:
+            value = tuple(value)
+        if not _hint_ok(value, hint):
+            raise DecodeError(f"{w}: expected {hint}, got {_describe(value)}")
+        kwargs[fname] = value
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:
+        raise DecodeError(f"{name}: {exc}") from exc
+
+
+def _nested_type(hint) -> str | None:
+    """Name of the message type nested in ``hint`` (``X``, ``X | None``, ``list[X]``)."""
+    for h in (hint, *typing.get_args(hint)):
+        if isinstance(h, type) and h.__name__ in MESSAGE_TYPES:
+            return h.__name__
+        for a in typing.get_args(h):
+            if isinstance(a, type) and a.__name__ in MESSAGE_TYPES:
+                return a.__name__
+    return None
+
+
+def decode(data: bytes, expected: type | None = None):
+    """Decode and validate bytes into a message; raise :class:`DecodeError` on any defect.
+
+    Parameters
+    ----------
+    data : bytes
+        The payload.
+    expected : message class, optional
+        Raise unless the payload is of this type.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise DecodeError(f"payload: expected bytes, got {type(data).__name__}")
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise DecodeError(f"payload: expected at most {MAX_MESSAGE_BYTES} bytes, got {len(data)}")
+    if len(data) == 0:
+        raise DecodeError("payload: expected a msgpack message, got 0 bytes")
+    try:
+        obj = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True,
+                              max_bin_len=MAX_MESSAGE_BYTES)
+    except Exception as exc:  # msgpack raises several unrelated types on corrupt input
+        raise DecodeError(f"payload: expected msgpack, got undecodable bytes "
+                          f"({type(exc).__name__}: {exc})") from exc
+    return _from_wire(obj, None if expected is None else expected.__name__)

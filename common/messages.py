@@ -1,0 +1,197 @@
+"""Message contracts shared by every service (frozen, versioned dataclasses).
+
+All lengths are metres, angles degrees only where the field name says ``_deg``,
+times seconds. Arrays are validated for dtype, shape and finiteness on encode
+and decode (see :mod:`common.codec`).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from common.codec import array_field, register
+
+__all__ = [
+    "ScanRequest",
+    "Scan",
+    "RegistrationReport",
+    "FusedCloud",
+    "Patches",
+    "Grasp",
+    "GraspSet",
+    "ViewDecision",
+    "RunResult",
+    "ErrorReport",
+]
+
+
+@register
+class ScanRequest:
+    """Planner -> scanner: capture one view."""
+
+    run_id: str
+    object: str
+    view_id: int
+    azimuth_deg: float
+    elevation_deg: float
+    seed: int = 0
+    request_id: str = ""
+
+
+@register
+class Scan:
+    """One range view.
+
+    ``points`` are in the sensor frame; ``T_world_sensor`` is the *nominal*
+    pose the robot believes (with its kinematic error), ``view_direction`` the
+    nominal unit direction object -> sensor in the world frame. The true pose
+    travels apart in ``T_world_sensor_true`` and is read only to evaluate
+    registration, never by an algorithm.
+    """
+
+    run_id: str
+    object: str
+    view_id: int
+    azimuth_deg: float
+    elevation_deg: float
+    points: np.ndarray = array_field("float64", (None, 3))
+    T_world_sensor: np.ndarray = array_field("float64", (4, 4))
+    view_direction: np.ndarray = array_field("float64", (3,))
+    spacing_m: float = 1e-3
+    pose_sigma_m: float = 0.0
+    pose_sigma_rad: float = 0.0
+    stamp: float = 0.0
+    T_world_sensor_true: np.ndarray | None = array_field("float64", (4, 4), optional=True)
+
+
+@register
+class RegistrationReport:
+    """Outcome of registering one scan onto the fused model (report Table A.2)."""
+
+    view_id: int
+    accepted: bool
+    reason: str
+    rule: str
+    n_points: int
+    correspondences: int
+    mean_error_mm: float | None
+    fitness: float
+    T_world_sensor: np.ndarray = array_field("float64", (4, 4))
+    correction_mm: float = 0.0
+    correction_deg: float = 0.0
+    condition_number: float | None = None
+    pose_error_mm: float | None = None
+    pose_error_deg: float | None = None
+    elapsed_s: float = 0.0
+
+
+@register
+class FusedCloud:
+    """The fused model R = Q u T P (report section 3.3) after one more scan."""
+
+    run_id: str
+    object: str
+    views: list[int]
+    points: np.ndarray = array_field("float64", (None, 3))
+    view_dirs: np.ndarray = array_field("float64", (None, 3))
+    registration: RegistrationReport | None = None
+    stamp: float = 0.0
+
+
+@register
+class Patches:
+    """Planar grasping patches (report chapter 4)."""
+
+    run_id: str
+    n_views: int
+    centres: np.ndarray = array_field("float64", (None, 3))
+    normals: np.ndarray = array_field("float64", (None, 3))
+    n_points: np.ndarray = array_field("int64", (None,))
+    mse_m2: np.ndarray = array_field("float64", (None,))
+    labels: np.ndarray | None = array_field("int64", (None,), optional=True)
+
+
+@register
+class Grasp:
+    """One two-finger grasp. Qualities in [0, 1], higher is better; ``mu_min`` lower is better."""
+
+    p1: np.ndarray = array_field("float64", (3,))
+    p2: np.ndarray = array_field("float64", (3,))
+    n1: np.ndarray = array_field("float64", (3,))
+    n2: np.ndarray = array_field("float64", (3,))
+    width: float = 0.0
+    q_friction: float = 0.0
+    q_distance: float = 0.0
+    quality: float = 0.0
+    mu_min: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {"quality": self.quality, "q_friction": self.q_friction,
+                "q_distance": self.q_distance, "mu_min": self.mu_min,
+                "p1": self.p1.tolist(), "p2": self.p2.tolist(), "n1": self.n1.tolist(),
+                "n2": self.n2.tolist(), "width": self.width}
+
+
+@register
+class GraspSet:
+    """Ranked grasps found on one fused cloud (report chapter 5)."""
+
+    run_id: str
+    n_views: int
+    n_points: int
+    n_patches: int
+    grasps_considered: int
+    pairs_scored: int
+    force_closure: int
+    grasps: list[Grasp]
+    centroid: np.ndarray = array_field("float64", (3,))
+    stamp: float = 0.0
+
+
+@register
+class ViewDecision:
+    """The planner's vote and choice of the next view (report chapter 6)."""
+
+    run_id: str
+    step: int
+    cell_ids: np.ndarray = array_field("int64", (None,))
+    votes: np.ndarray = array_field("float64", (None,))
+    scores: np.ndarray = array_field("float64", (None,))
+    seen: list[int] = ()
+    excluded: list[int] = ()
+    chosen_id: int | None = None
+    chosen_azimuth_deg: float | None = None
+    chosen_elevation_deg: float | None = None
+    total_votes: float = 0.0
+    reason: str = ""
+
+
+@register
+class RunResult:
+    """The final answer of one grasp search."""
+
+    run_id: str
+    object: str
+    success: bool
+    reason: str
+    views: list[dict]
+    quality_after: list[float]
+    grasp: Grasp | None = None
+    stamp: float = 0.0
+
+
+@register
+class ErrorReport:
+    """Published on a service's error key when an input could not be used."""
+
+    service: str
+    key: str
+    error: str
+    stamp: float = 0.0
+
+
+def now() -> float:
+    """Wall-clock stamp, seconds since the epoch."""
+    return time.time()
