@@ -133,6 +133,10 @@ def validate(msg) -> None:
             _check_array(value, where, spec)
         elif not _hint_ok(value, hints[f.name]):
             raise DecodeError(f"{where}: expected {hints[f.name]}, got {_describe(value)}")
+        else:
+            for sub in (value if isinstance(value, (list, tuple)) else (value,)):
+                if dataclasses.is_dataclass(sub) and not isinstance(sub, type):
+                    validate(sub)
 
 
 def _to_wire(value):
