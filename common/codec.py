@@ -217,7 +217,8 @@ def _from_wire(obj, expected: str | None = None, where: str = "message"):
         value = fields[fname]
         spec = f.metadata.get("array")
         if spec is not None:
-            kwargs[fname] = None if (value is None and spec[3]) else _array_from_wire(value, w, spec)
+            kwargs[fname] = (None if (value is None and spec[3])
+                             else _array_from_wire(value, w, spec))
             continue
         hint = hints[fname]
         sub = _nested_type(hint)

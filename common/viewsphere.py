@@ -96,7 +96,8 @@ class ViewSphere:
                           self.elevation_deg[mask], self.directions[mask], self.spacing_deg)
 
     def as_dicts(self) -> list[dict]:
-        return [{"id": int(i), "azimuth_deg": round(float(a), 6), "elevation_deg": round(float(e), 6)}
+        return [{"id": int(i), "azimuth_deg": round(float(a), 6),
+                 "elevation_deg": round(float(e), 6)}
                 for i, a, e in zip(self.ids, self.azimuth_deg, self.elevation_deg, strict=True)]
 
 
