@@ -147,6 +147,7 @@ class GraspSet:
     force_closure: int
     grasps: list[Grasp]
     centroid: np.ndarray = array_field("float64", (3,))
+    max_radius_m: float = 0.0
     stamp: float = 0.0
 
 

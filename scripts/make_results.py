@@ -1,0 +1,231 @@
+"""Regenerate docs/results.md: the report's Appendix C beside ours, for every object and strategy.
+
+Usage (from the repository root, after ``bash scripts/setup.sh``)::
+
+    .venv/bin/python scripts/make_results.py [--quick] [--objects block stone ...]
+
+Writes ``docs/results.md``, its plots under ``docs/img/`` and the raw JSON under ``runs/results/``
+(not committed). ``--quick`` runs only the built-in objects.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from common.data import data_dir  # noqa: E402
+from services.planner.cli import evaluate  # noqa: E402
+from services.planner.pipeline import PerceptionParams  # noqa: E402
+from services.planner.planner import LoopParams  # noqa: E402
+from services.planner.voting import VoteParams  # noqa: E402
+
+#: The report's Appendix C (Tables C.1, C.2): total views per initial azimuth.
+REPORT_C = {
+    "block": {"views": [2, 2, 3, 2, 2, 2, 2, 11],
+              "final": [0.91397, 0.91764, 0.93783, 0.84368, 0.91747, 0.95023, 0.94127, 0.92004]},
+    "stone": {"views": [3, 5, 6, 5, 3, 12, 3, 5],
+              "final": [0.79824, 0.83714, 0.79376, 0.82575, 0.80140, 0.85057, 0.79577, 0.84321]},
+}
+
+CONDITIONS = {
+    "report": dict(sphere="report17", threshold=0.75, mu=None, pose_mm=0.0, pose_deg=0.0,
+                   min_el=None, max_el=None,
+                   text="report conditions: 17 cells, Q >= 0.75, default mu, "
+                        "exact nominal poses (ICP still runs)"),
+    "icp": dict(sphere="report17", threshold=0.75, mu=None, pose_mm=2.0, pose_deg=1.0,
+                min_el=None, max_el=None,
+                text="real ICP in the loop: pose error 2 mm / 1 deg per axis, n/30 gate active"),
+    "hard": dict(sphere="geodesic2", threshold=0.9, mu=0.3, pose_mm=2.0, pose_deg=1.0,
+                 min_el=10.0, max_el=70.0,
+                 text="hard: geodesic sphere (cells at elevation 10-70 deg), Q >= 0.9, "
+                      "mu = 0.3, ICP with pose error"),
+    "mu1": dict(sphere="report17", threshold=0.9, mu=1.0, pose_mm=2.0, pose_deg=1.0,
+                min_el=None, max_el=None,
+                text="mu = 1.0, Q >= 0.9, 17 cells, ICP with pose error"),
+}
+
+
+def objects(quick: bool) -> dict[str, str]:
+    objs = {"block": "block", "stone": "stone"}
+    if quick:
+        return objs
+    d = data_dir()
+    if (d / "stanford-bunny-scans").is_dir():
+        objs["bunny-scans"] = str(d / "stanford-bunny-scans")
+    for name in ("YcbFoamBrick", "YcbGelatinBox", "YcbPottedMeatCan", "YcbTomatoSoupCan"):
+        p = d / "ycb-meshes" / name / "textured_simple_reoriented.obj"
+        if p.exists():
+            objs[name] = str(p)
+    return objs
+
+
+def make_scanner(src: str, cond: dict, seed: int):
+    from services.scanner.cli import build_scanner
+
+    return build_scanner(src, sphere=cond["sphere"], min_elevation_deg=cond["min_el"],
+                         max_elevation_deg=cond["max_el"], pose_error_mm=cond["pose_mm"],
+                         pose_error_deg=cond["pose_deg"], seed=seed,
+                         up="y" if "bunny" in src else "z")
+
+
+def params(cond: dict):
+    import dataclasses
+
+    from services.grasp.grasps import GraspParams
+
+    gp = GraspParams()
+    ch = {"quality_threshold": cond["threshold"]}
+    if cond["mu"] is not None:
+        ch["mu"] = cond["mu"]
+    loop = LoopParams(quality_threshold=cond["threshold"], max_views=12, vote=VoteParams())
+    return loop, PerceptionParams(grasps=dataclasses.replace(gp, **ch))
+
+
+def run_all(quick: bool, only: list[str] | None, random_seeds: int, oracle_depth: int) -> dict:
+    out: dict = {}
+    for cname, cond in CONDITIONS.items():
+        for oname, src in objects(quick).items():
+            if only and oname not in only:
+                continue
+            loop, perc = params(cond)
+            for strategy in ("seed", "random", "oracle"):
+                t0 = time.perf_counter()
+                if strategy == "random":
+                    docs = [evaluate(make_scanner(src, cond, 0), "random", "all", loop, perc,
+                                     seed=s) for s in range(random_seeds)]
+                    runs = [r for d in docs for r in d["runs"]]
+                    from services.planner.cli import summarise
+
+                    doc = {"object": oname, "strategy": "random", "runs": runs,
+                           "summary": summarise(runs), "seeds": random_seeds}
+                else:
+                    doc = evaluate(make_scanner(src, cond, 0), strategy, "all", loop, perc,
+                                   oracle_depth=oracle_depth)
+                doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
+                out.setdefault(cname, {}).setdefault(oname, {})[strategy] = doc
+                s = doc["summary"]
+                print(f"[{cname}] {oname:18s} {strategy:7s} success {s['success_rate']:.2f} "
+                      f"w2 {s['within_2']:.2f} w3 {s['within_3']:.2f} "
+                      f"mean views {s['mean_views']:.2f} ({doc['elapsed_s']} s)", flush=True)
+    return out
+
+
+def plot_distribution(results: dict, cname: str, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    objs = list(results[cname])
+    fig, axes = plt.subplots(1, len(objs), figsize=(3.2 * len(objs), 3), squeeze=False)
+    for ax, o in zip(axes[0], objs, strict=True):
+        for k, strategy in enumerate(("oracle", "seed", "random")):
+            runs = results[cname][o][strategy]["runs"]
+            n = np.array([r["n_views"] if r["success"] else 13 for r in runs])
+            counts = np.bincount(np.clip(n, 1, 13), minlength=14)[1:] / max(len(runs), 1)
+            ax.bar(np.arange(1, 14) + (k - 1) * 0.27, counts, width=0.27, label=strategy)
+        ax.set_title(o, fontsize=9)
+        ax.set_xlabel("views to a good grasp (13 = none)")
+        ax.set_xticks([1, 2, 3, 4, 6, 8, 10, 13])
+    axes[0][0].set_ylabel("fraction of runs")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(CONDITIONS[cname]["text"], fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_markdown(results: dict, path: Path) -> None:
+    lines = ["# Results: the report's experiments and ours", "",
+             "Regenerate with `.venv/bin/python scripts/make_results.py` (about 15-30 min "
+             "on 2 cores; raw JSON in `runs/results/`).", ""]
+    lines += _report_side_by_side(results)
+    for cname, per_obj in results.items():
+        lines += [f"## Conditions `{cname}`: {CONDITIONS[cname]['text']}", "",
+                  "| object | strategy | runs | success | within 2 | within 3 | mean views | "
+                  "mean final Q |", "|---|---|---|---|---|---|---|---|"]
+        for o, per_s in per_obj.items():
+            for s in ("oracle", "seed", "random"):
+                su = per_s[s]["summary"]
+                lines.append(f"| {o} | {s} | {su['runs']} | {su['success_rate']:.0%} | "
+                             f"{su['within_2']:.0%} | {su['within_3']:.0%} | "
+                             f"{su['mean_views']:.2f} | {su['mean_final_quality']:.3f} |")
+        lines += ["", f"![views to grasp, {cname}](img/views_{cname}.png)", ""]
+        lines += _ordering_notes(per_obj)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _report_side_by_side(results: dict) -> list[str]:
+    out = ["## The report's Appendix C beside ours (seed strategy, 8 initial azimuths at "
+           "elevation 45)", ""]
+    for cname in ("report", "icp"):
+        if cname not in results:
+            continue
+        for o in ("block", "stone"):
+            if o not in results[cname]:
+                continue
+            runs = results[cname][o]["seed"]["runs"]
+            out += [f"### {o}, conditions `{cname}`", "",
+                    "| initial azimuth | report views | our views | report final Q | "
+                    "our final Q | our views in order |", "|---|---|---|---|---|---|"]
+            for k, r in enumerate(runs):
+                seq = " -> ".join(f"{v['azimuth_deg']:.0f}/{v['elevation_deg']:.0f}"
+                                  + ("" if v["accepted"] else "(rejected)") for v in r["views"])
+                ours = r["n_views"] if r["success"] else f"no grasp ({r['n_views']})"
+                out.append(f"| {r['initial']['azimuth_deg']:.0f} | {REPORT_C[o]['views'][k]} | "
+                           f"{ours} | {REPORT_C[o]['final'][k]:.3f} | {r['final_quality']:.3f} "
+                           f"| {seq} |")
+            rep_w2 = sum(v <= 2 for v in REPORT_C[o]["views"]) / 8
+            rep_w3 = sum(v <= 3 for v in REPORT_C[o]["views"]) / 8
+            su = results[cname][o]["seed"]["summary"]
+            out += ["", f"Report: within 2 views {rep_w2:.0%}, within 3 {rep_w3:.0%}, mean "
+                        f"{np.mean(REPORT_C[o]['views']):.2f} views. Ours: within 2 "
+                        f"{su['within_2']:.0%}, within 3 {su['within_3']:.0%}, mean "
+                        f"{su['mean_views']:.2f}.", ""]
+    return out
+
+
+def _ordering_notes(per_obj: dict) -> list[str]:
+    notes = []
+    for o, per_s in per_obj.items():
+        mv = {s: per_s[s]["summary"]["mean_views"] for s in ("oracle", "seed", "random")}
+        holds = mv["oracle"] <= mv["seed"] <= mv["random"]
+        if not holds:
+            notes.append(f"- {o}: oracle <= seed <= random does NOT hold (oracle "
+                         f"{mv['oracle']:.2f}, seed {mv['seed']:.2f}, random {mv['random']:.2f}).")
+        else:
+            notes.append(f"- {o}: oracle {mv['oracle']:.2f} <= seed {mv['seed']:.2f} <= random "
+                         f"{mv['random']:.2f} mean views.")
+    return ["Measured ordering of mean views:", ""] + notes + [""]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--objects", nargs="*")
+    ap.add_argument("--random-seeds", type=int, default=5)
+    ap.add_argument("--oracle-depth", type=int, default=4)
+    a = ap.parse_args()
+    results = run_all(a.quick, a.objects, a.random_seeds, a.oracle_depth)
+    raw = ROOT / "runs" / "results"
+    raw.mkdir(parents=True, exist_ok=True)
+    (raw / "results.json").write_text(json.dumps(results, indent=1))
+    img = ROOT / "docs" / "img"
+    img.mkdir(parents=True, exist_ok=True)
+    for cname in results:
+        plot_distribution(results, cname, img / f"views_{cname}.png")
+    write_markdown(results, ROOT / "docs" / "results.md")
+    print("wrote docs/results.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

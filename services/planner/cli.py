@@ -1,0 +1,225 @@
+"""``nbv evaluate`` and ``nbv pairs``: the report's Appendix C and Appendices A-B experiments."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["add_commands", "add_loop_args", "loop_params_from_args", "perception_from_args",
+           "parse_view"]
+
+
+def add_loop_args(p: argparse.ArgumentParser) -> None:
+    """Loop conditions (report values are the defaults)."""
+    g = p.add_argument_group("loop conditions")
+    g.add_argument("--threshold", type=float, default=0.75,
+                   help="grasp quality Q that ends the search (report: 0.75)")
+    g.add_argument("--mu", type=float, default=None,
+                   help="friction coefficient (default: services.grasp.grasps.GraspParams)")
+    g.add_argument("--max-views", type=int, default=12, help="scans allowed per run")
+    g.add_argument("--earlier-grasps", choices=("rescore", "keep", "drop"), default="rescore",
+                   help="how grasps of earlier views count (see services/planner/planner.py)")
+    g.add_argument("--vote-margin", type=float, default=0.05,
+                   help="a patch votes only if its best dot product is below -margin "
+                        "(report: 0)")
+
+
+def perception_from_args(args):
+    import dataclasses
+
+    from services.grasp.grasps import GraspParams
+    from services.planner.pipeline import PerceptionParams
+
+    gp = GraspParams()
+    changes = {"quality_threshold": args.threshold}
+    if getattr(args, "mu", None) is not None:
+        changes["mu"] = args.mu
+    return PerceptionParams(grasps=dataclasses.replace(gp, **changes))
+
+
+def loop_params_from_args(args):
+    from services.planner.planner import LoopParams
+    from services.planner.voting import VoteParams
+
+    return LoopParams(quality_threshold=args.threshold, max_views=args.max_views,
+                      earlier_grasps=args.earlier_grasps,
+                      vote=VoteParams(vote_margin=args.vote_margin))
+
+
+def parse_view(text: str, scanner):
+    """``AZ,EL`` (degrees), a view id, or (scan sets) a scan name -> capture argument."""
+    text = text.strip()
+    if "," in text:
+        try:
+            az, el = (float(x) for x in text.split(","))
+        except ValueError as exc:
+            raise ValueError(f"view: expected AZ,EL in degrees or an id, got {text!r}") from exc
+        return (az, el)
+    if text.lstrip("-").isdigit():
+        return int(text)
+    for v in scanner.views():
+        if v.get("name") == text:
+            return int(v["id"])
+    raise ValueError(f"view: expected AZ,EL in degrees, a view id or a scan name, got {text!r}")
+
+
+def _conditions(args, scanner) -> dict:
+    return {"sphere": scanner.view_sphere.name, "cells": len(scanner.view_sphere),
+            "threshold": args.threshold, "mu": args.mu, "max_views": args.max_views,
+            "earlier_grasps": args.earlier_grasps, "vote_margin": args.vote_margin,
+            "pose_error_mm": getattr(args, "pose_error_mm", None),
+            "pose_error_deg": getattr(args, "pose_error_deg", None),
+            "min_elevation_deg": getattr(args, "min_elevation", None),
+            "max_elevation_deg": getattr(args, "max_elevation", None),
+            "seed": args.seed}
+
+
+def run_record(trace) -> dict:
+    """One run of ``nbv evaluate`` as JSON (views in order, votes, patches, qualities)."""
+    r = trace.result
+    views = r.views
+    first = views[0]
+    return {
+        "initial": {"id": first["id"], "azimuth_deg": first["azimuth_deg"],
+                    "elevation_deg": first["elevation_deg"]},
+        "views": views,
+        "n_views": len(views),
+        "n_registered": sum(1 for v in views if v["accepted"]),
+        "success": bool(r.success),
+        "reason": r.reason,
+        "quality_after": [round(q, 6) for q in r.quality_after],
+        "final_quality": round(r.quality_after[-1], 6) if r.quality_after else 0.0,
+        "patches_per_view": trace.patch_counts,
+        "grasp": None if r.grasp is None else r.grasp.as_dict(),
+        "wall_s": round(trace.wall_s, 4),
+    }
+
+
+def summarise(runs: list[dict]) -> dict:
+    n = len(runs)
+    ok = [r for r in runs if r["success"]]
+    return {
+        "runs": n,
+        "success_rate": len(ok) / n if n else 0.0,
+        "within_2": sum(r["n_views"] <= 2 for r in ok) / n if n else 0.0,
+        "within_3": sum(r["n_views"] <= 3 for r in ok) / n if n else 0.0,
+        "mean_views": sum(r["n_views"] for r in runs) / n if n else 0.0,
+        "mean_views_success": (sum(r["n_views"] for r in ok) / len(ok)) if ok else None,
+        "mean_final_quality": sum(r["final_quality"] for r in runs) / n if n else 0.0,
+    }
+
+
+def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int = 0,
+             oracle_depth: int = 4, progress: bool = False) -> dict:
+    """Run the loop from each initial view; return the JSON document of ``nbv evaluate``."""
+    import time
+
+    from services.planner.loop import initial_rows, run_search
+    from services.planner.oracle import oracle_search
+    from services.planner.planner import make_strategy
+
+    rows = initial_rows(scanner.view_sphere, initial)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(rows), desc=f"{scanner.name} {strategy}", unit="run", file=sys.stderr)
+    runs = []
+    t0 = time.perf_counter()
+    for k, row in enumerate(rows):
+        if strategy == "oracle":
+            res = oracle_search(scanner, row, loop, perception, max_depth=oracle_depth,
+                                run_id=f"oracle-{k}")
+            if res.trace is None:
+                v = {"id": int(scanner.view_sphere.ids[row]),
+                     "azimuth_deg": float(scanner.view_sphere.azimuth_deg[row]),
+                     "elevation_deg": float(scanner.view_sphere.elevation_deg[row])}
+                rec = {"initial": v, "views": [v], "n_views": None, "n_registered": None,
+                       "success": False, "reason": res.note, "quality_after": [],
+                       "final_quality": 0.0, "patches_per_view": [], "grasp": None,
+                       "lower_bound_views": oracle_depth + 1 if res.exact else None}
+            else:
+                rec = run_record(res.trace)
+            rec["oracle"] = {"exact": res.exact, "nodes": res.nodes, "note": res.note}
+        else:
+            # A fresh strategy per run: the random strategy is seeded per initial view so that
+            # one run's draws do not depend on the runs before it.
+            strat = make_strategy(strategy, loop, seed=seed * 1000 + k)
+            rec = run_record(run_search(scanner, row, strat, loop, perception,
+                                        run_id=f"{strategy}-{k}"))
+        runs.append(rec)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    for r in runs:  # an oracle failure counts as max_views for the mean
+        if r["n_views"] is None:
+            r["n_views"] = loop.max_views
+    doc = {"object": scanner.name, "strategy": strategy, "runs": runs,
+           "summary": summarise(runs), "elapsed_s": round(time.perf_counter() - t0, 3)}
+    return doc
+
+
+def _cmd_evaluate(args) -> int:
+    from services.scanner.cli import scanner_from_args
+
+    scanner = scanner_from_args(args)
+    loop = loop_params_from_args(args)
+    perception = perception_from_args(args)
+    doc = evaluate(scanner, args.strategy, args.initial, loop, perception, seed=args.seed,
+                   oracle_depth=args.oracle_depth, progress=sys.stderr.isatty())
+    doc["conditions"] = _conditions(args, scanner)
+    text = json.dumps(doc, indent=1)
+    if args.json:
+        with open(args.json, "w") as fh:
+            fh.write(text + "\n")
+    s = doc["summary"]
+    print(f"{doc['object']} / {doc['strategy']}: {s['runs']} runs, success "
+          f"{s['success_rate']:.0%}, within 2 views {s['within_2']:.0%}, within 3 "
+          f"{s['within_3']:.0%}, mean views {s['mean_views']:.2f}, "
+          f"elapsed {doc['elapsed_s']:.2f} s", file=sys.stderr)
+    if not args.json:
+        print(text)
+    return 0
+
+
+def _cmd_pairs(args) -> int:
+    from services.planner.pairs import pair_tables, plot_pairs
+    from services.scanner.cli import scanner_from_args
+
+    scanner = scanner_from_args(args)
+    perception = perception_from_args(args)
+    doc = pair_tables(scanner, perception)
+    text = json.dumps(doc, indent=1)
+    if args.json:
+        with open(args.json, "w") as fh:
+            fh.write(text + "\n")
+    else:
+        print(text)
+    if args.plot:
+        plot_pairs(doc, args.plot)
+        print(f"wrote {args.plot}", file=sys.stderr)
+    return 0
+
+
+def add_commands(sub) -> None:
+    from services.scanner.cli import add_object_args
+
+    p = sub.add_parser("evaluate", help="the report's Appendix C experiment: run the loop from "
+                                        "each initial view")
+    add_object_args(p)
+    add_loop_args(p)
+    p.add_argument("--strategy", choices=("seed", "random", "oracle"), default="seed")
+    p.add_argument("--initial", default="all",
+                   help="all (the 8 azimuths at elevation 45), an azimuth in degrees, or id:N")
+    p.add_argument("--oracle-depth", type=int, default=4, help="oracle search depth cap (views)")
+    p.add_argument("--json", metavar="FILE", help="write the JSON document to FILE")
+    p.set_defaults(func=_cmd_evaluate)
+
+    p = sub.add_parser("pairs", help="the report's Appendices A and B for every pair of views")
+    add_object_args(p)
+    add_loop_args(p)
+    p.add_argument("--json", metavar="FILE", help="write the JSON document to FILE")
+    p.add_argument("--plot", metavar="FILE.png", help="heatmaps laid out like Tables B.1-B.9")
+    p.set_defaults(func=_cmd_pairs)

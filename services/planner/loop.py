@@ -1,0 +1,91 @@
+"""The grasp-finding loop, in process (report section 1.2).
+
+initial view -> capture -> register and fuse -> patches and grasps -> stop when
+the best Q reaches the threshold, otherwise choose the next view; a clear "no
+grasp" when the views run out or the maximum view count is reached.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+from common import messages as m
+from services.planner.pipeline import (
+    PerceptionParams,
+    grasp_set_message,
+    perceive,
+)
+from services.planner.planner import LoopParams, Planner
+
+__all__ = ["SearchTrace", "run_search", "initial_rows"]
+
+
+@dataclass
+class SearchTrace:
+    """Everything one run produced, in order (for JSON, docs and the recorder)."""
+
+    result: m.RunResult
+    scans: list = field(default_factory=list)
+    reports: list = field(default_factory=list)
+    decisions: list = field(default_factory=list)
+    patch_counts: list = field(default_factory=list)
+    timings_ms: list = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def initial_rows(sphere, spec: str = "all", elevation_deg: float = 45.0) -> list[int]:
+    """Initial views: ``all`` (the 8 azimuths at 45 deg on a 17-cell sphere, else every cell at
+    the initial elevation, else every view), an azimuth in degrees, or ``id:N``."""
+    import numpy as np
+
+    if spec == "all":
+        rows = np.flatnonzero(np.isclose(sphere.elevation_deg, elevation_deg))
+        if sphere.name == "report17" or (rows.size and sphere.name != "scanset"):
+            return [int(r) for r in rows]
+        return list(range(len(sphere)))
+    if spec.startswith("id:"):
+        return [sphere.index_of(int(spec[3:]))]
+    if sphere.name == "scanset":
+        return [sphere.index_of(int(spec))]
+    return [sphere.index_of((float(spec), elevation_deg))]
+
+
+def run_search(scanner, initial_row: int, strategy, loop: LoopParams = LoopParams(),
+               perception: PerceptionParams = PerceptionParams(), run_id: str = "run",
+               on_step=None) -> SearchTrace:
+    """Run one grasp search from ``initial_row`` of ``scanner.view_sphere``.
+
+    ``on_step(scan, step_result, grasp_set, decision)`` is called after every scan (the
+    recorder and the progress bar hook in here).
+    """
+    t_start = time.perf_counter()
+    sphere = scanner.view_sphere
+    planner = Planner(sphere, strategy, loop, run_id=run_id)
+    trace = SearchTrace(result=None)  # type: ignore[arg-type]
+    state = None
+    row: int | None = initial_row
+    while row is not None:
+        v = planner.view_dict(row)
+        scan = scanner.capture(v["id"], run_id=run_id)
+        step = perceive(state, scan, perception)
+        state = step.state
+        grasp_set = None
+        normals = None
+        if step.report.accepted:
+            normals = step.patches.normals
+            grasp_set = grasp_set_message(run_id, len(state.views), state.points.shape[0],
+                                          step.patches.centres.shape[0], step.evaluation,
+                                          perception.top_k)
+        decision = planner.observe(row, step.report, normals, grasp_set)
+        trace.scans.append(scan)
+        trace.reports.append(step.report)
+        trace.decisions.append(decision.message)
+        trace.patch_counts.append(None if normals is None else int(normals.shape[0]))
+        trace.timings_ms.append(step.timings_ms)
+        if on_step is not None:
+            on_step(scan, step, grasp_set, decision)
+        row = decision.next_row
+    trace.result = planner.result(scanner.name)
+    trace.wall_s = time.perf_counter() - t_start
+    return trace

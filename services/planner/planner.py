@@ -1,0 +1,243 @@
+"""The grasp-finding decision logic (report section 1.2), as a pure state machine.
+
+The :class:`Planner` never touches a sensor or a network: it is told what each
+scan produced (registration report, patch normals, ranked grasps) and answers
+with the next view or a stop. The in-process loop (:mod:`services.planner.loop`)
+and the planner service feed it the same messages, so both take the same views.
+
+Earlier grasps (``earlier_grasps``): the best Q can fall as views are added
+(the partial cloud's centroid moves; greedy patch finding depends on point
+order). The default ``"rescore"`` keeps the best grasp found so far as a
+candidate but re-scores it against the *current* cloud (Qf is a property of the
+two contacts; Qd is recomputed with the current centroid and radius), so a grasp
+is never lost to patch-order luck yet is always judged with the best estimate
+of the centre of mass. ``"drop"`` is the report's behaviour (only the current
+cloud's grasps count); ``"keep"`` trusts old scores as they were.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common import messages as m
+from common.viewsphere import ViewSphere
+from services.planner.voting import VoteParams, vote
+
+__all__ = ["LoopParams", "Planner", "Decision", "make_strategy", "STRATEGIES"]
+
+
+@dataclass(frozen=True)
+class LoopParams:
+    """Loop conditions; the report's values are the defaults."""
+
+    quality_threshold: float = 0.75
+    max_views: int = 12
+    earlier_grasps: str = "rescore"
+    vote: VoteParams = field(default_factory=VoteParams)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """The planner's answer after one scan."""
+
+    next_row: int | None
+    stop: bool
+    success: bool
+    reason: str
+    message: m.ViewDecision | None
+
+
+def _axis_distance(p1, p2, c) -> float:
+    axis = p2 - p1
+    n = np.linalg.norm(axis)
+    if n == 0:
+        return float(np.linalg.norm(c - p1))
+    return float(np.linalg.norm(np.cross(axis, p1 - c)) / n)
+
+
+def rescore(grasp: m.Grasp, centroid: np.ndarray, max_radius: float) -> m.Grasp:
+    """Re-score a grasp's Qd (report eq. 5.2, 5.4) against a new centroid and radius."""
+    if max_radius <= 0:
+        return grasp
+    qd = (max_radius - _axis_distance(grasp.p1, grasp.p2, centroid)) / max_radius
+    return dataclasses.replace(grasp, q_distance=float(qd),
+                               quality=float((grasp.q_friction + qd) / 2.0))
+
+
+class SeedStrategy:
+    """The report's vote (chapter 6)."""
+
+    name = "seed"
+
+    def __init__(self, params: VoteParams):
+        self.params = params
+
+    def choose(self, normals, sphere: ViewSphere, seen, excluded):
+        return vote(normals, sphere.directions, seen, excluded, self.params)
+
+
+class RandomStrategy:
+    """A uniformly random unvisited view (seeded)."""
+
+    name = "random"
+
+    def __init__(self, seed: int):
+        self.rng = np.random.default_rng(seed)
+
+    def choose(self, normals, sphere: ViewSphere, seen, excluded):
+        from services.planner.voting import VoteResult
+
+        cand = np.ones(len(sphere), dtype=bool)
+        cand[list(seen)] = False
+        cand[list(excluded)] = False
+        z = np.zeros(len(sphere))
+        if not cand.any():
+            return VoteResult(z, z, cand, None, 0.0, 0, "no unseen view left")
+        chosen = int(self.rng.choice(np.flatnonzero(cand)))
+        return VoteResult(z, z, cand, chosen, 0.0, 0, "random choice")
+
+
+class FixedStrategy:
+    """Replay a given sequence of view rows (used by the oracle and by ``nbv grasp``)."""
+
+    name = "fixed"
+
+    def __init__(self, rows):
+        self.rows = list(rows)
+
+    def choose(self, normals, sphere: ViewSphere, seen, excluded):
+        from services.planner.voting import VoteResult
+
+        cand = np.ones(len(sphere), dtype=bool)
+        z = np.zeros(len(sphere))
+        tried = set(seen) | set(excluded)
+        for r in self.rows:
+            if r not in tried:
+                return VoteResult(z, z, cand, int(r), 0.0, 0, "fixed sequence")
+        return VoteResult(z, z, cand, None, 0.0, 0, "fixed sequence exhausted")
+
+
+STRATEGIES = ("seed", "random", "oracle")
+
+
+def make_strategy(name: str, params: LoopParams, seed: int = 0):
+    if name == "seed":
+        return SeedStrategy(params.vote)
+    if name == "random":
+        return RandomStrategy(seed)
+    raise ValueError(f"strategy: expected one of seed, random (oracle is a search: "
+                     f"services.planner.oracle), got {name!r}")
+
+
+class Planner:
+    """Decide the next view from what each scan produced.
+
+    Parameters
+    ----------
+    sphere : ViewSphere
+        The views the scanner offers.
+    strategy : object with ``choose(normals, sphere, seen, excluded) -> VoteResult``
+    params : LoopParams
+    run_id : str
+    """
+
+    def __init__(self, sphere: ViewSphere, strategy, params: LoopParams, run_id: str = ""):
+        self.sphere = sphere
+        self.strategy = strategy
+        self.params = params
+        self.run_id = run_id
+        self.seen: list[int] = []
+        self.excluded: list[int] = []
+        self.attempts: list[dict] = []
+        self.quality_after: list[float] = []
+        self.best: m.Grasp | None = None
+        self.last_normals = np.zeros((0, 3))
+        self.step = 0
+        self.finished: Decision | None = None
+
+    # -- bookkeeping ---------------------------------------------------------------
+    def view_dict(self, row: int) -> dict:
+        return {"id": int(self.sphere.ids[row]),
+                "azimuth_deg": float(self.sphere.azimuth_deg[row]),
+                "elevation_deg": float(self.sphere.elevation_deg[row])}
+
+    def request(self, row: int, obj: str, seed: int = 0) -> m.ScanRequest:
+        v = self.view_dict(row)
+        return m.ScanRequest(run_id=self.run_id, object=obj, view_id=v["id"],
+                             azimuth_deg=v["azimuth_deg"], elevation_deg=v["elevation_deg"],
+                             seed=seed, request_id=f"{self.run_id}:{self.step}")
+
+    # -- the decision ------------------------------------------------------------
+    def observe(self, row: int, report: m.RegistrationReport, normals: np.ndarray | None,
+                grasps: m.GraspSet | None) -> Decision:
+        """Take the outcome of scanning view ``row`` and decide what to do next."""
+        if self.finished is not None:
+            raise RuntimeError("planner: observe() called after the run ended")
+        self.step += 1
+        record = {**self.view_dict(row), "accepted": bool(report.accepted),
+                  "rule": report.rule, "reason": report.reason}
+        if report.accepted:
+            self.seen.append(row)
+            self.last_normals = (np.zeros((0, 3)) if normals is None
+                                 else np.asarray(normals, dtype=np.float64))
+            self._update_best(grasps)
+            record["patches"] = int(self.last_normals.shape[0])
+        else:
+            self.excluded.append(row)
+        q = 0.0 if self.best is None else float(self.best.quality)
+        record["best_quality"] = q
+        self.quality_after.append(q)
+        self.attempts.append(record)
+
+        if self.best is not None and q >= self.params.quality_threshold:
+            return self._finish(True, f"grasp quality {q:.3f} >= {self.params.quality_threshold}")
+        if len(self.attempts) >= self.params.max_views:
+            return self._finish(False, f"no grasp within {self.params.max_views} views "
+                                       f"(best quality {q:.3f})")
+        result = self.strategy.choose(self.last_normals, self.sphere, self.seen, self.excluded)
+        decision = m.ViewDecision(
+            run_id=self.run_id, step=self.step, cell_ids=self.sphere.ids.astype(np.int64),
+            votes=np.asarray(result.votes, np.float64),
+            scores=np.asarray(result.scores, np.float64),
+            seen=[int(self.sphere.ids[r]) for r in self.seen],
+            excluded=[int(self.sphere.ids[r]) for r in self.excluded],
+            chosen_id=None if result.chosen is None else int(self.sphere.ids[result.chosen]),
+            chosen_azimuth_deg=None if result.chosen is None
+            else float(self.sphere.azimuth_deg[result.chosen]),
+            chosen_elevation_deg=None if result.chosen is None
+            else float(self.sphere.elevation_deg[result.chosen]),
+            total_votes=float(result.total), reason=result.reason, stamp=m.now())
+        record["votes_chosen"] = (None if result.chosen is None
+                                  else float(result.scores[result.chosen]))
+        record["votes_total"] = float(result.total)
+        if result.chosen is None:
+            return self._finish(False, f"no grasp: {result.reason} after {len(self.attempts)} "
+                                       f"views (best quality {q:.3f})", decision)
+        return Decision(int(result.chosen), False, False, result.reason, decision)
+
+    def _update_best(self, grasps: m.GraspSet | None) -> None:
+        cands = []
+        if grasps is not None and grasps.grasps:
+            cands.append(grasps.grasps[0])
+        if self.best is not None and self.params.earlier_grasps != "drop":
+            if self.params.earlier_grasps == "rescore" and grasps is not None:
+                cands.append(rescore(self.best, grasps.centroid, grasps.max_radius_m))
+            else:
+                cands.append(self.best)
+        self.best = max(cands, key=lambda g: g.quality) if cands else (
+            None if self.params.earlier_grasps == "drop" else self.best)
+
+    def _finish(self, success: bool, reason: str, message=None) -> Decision:
+        self.finished = Decision(None, True, success, reason, message)
+        return self.finished
+
+    def result(self, obj: str) -> m.RunResult:
+        d = self.finished
+        return m.RunResult(run_id=self.run_id, object=obj, success=bool(d and d.success),
+                           reason=d.reason if d else "unfinished", views=list(self.attempts),
+                           quality_after=list(self.quality_after),
+                           grasp=self.best,
+                           stamp=m.now())
