@@ -68,12 +68,12 @@ def objects(quick: bool) -> dict[str, str]:
 
 
 def make_scanner(src: str, cond: dict, seed: int):
-    from services.scanner.cli import build_scanner
+    from services.scanner.cli import scanner_from_args
 
-    return build_scanner(src, sphere=cond["sphere"], min_elevation_deg=cond["min_el"],
-                         max_elevation_deg=cond["max_el"], pose_error_mm=cond["pose_mm"],
-                         pose_error_deg=cond["pose_deg"], seed=seed,
-                         up="y" if "bunny" in src else "z")
+    return scanner_from_args(argparse.Namespace(
+        object=src, sphere=cond["sphere"], min_elevation=cond["min_el"],
+        max_elevation=cond["max_el"], pose_error_mm=cond["pose_mm"],
+        pose_error_deg=cond["pose_deg"], seed=seed, up="y" if "bunny" in src else "z"))
 
 
 def params(cond: dict):

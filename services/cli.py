@@ -35,7 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
-            if exc.name != name:
+            # A command module (or its whole package) not present in this install is skipped;
+            # a missing dependency *inside* a present module is a real error.
+            if not (name == exc.name or name.startswith(f"{exc.name}.")):
                 raise
             continue
         module.add_commands(sub)

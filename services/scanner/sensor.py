@@ -1,0 +1,219 @@
+"""Orthographic laser range-sensor model (the report's Reversa scanner, section 2.1.1).
+
+Rays are parallel to the sensor's -z on a square grid fixed in the sensor frame. Each returns
+its first hit only (self-occlusion), and nothing where
+
+* the surface is beyond the grazing limit (the angle between its normal and the reversed ray
+  exceeds ``grazing_limit_deg``: the stripe is not seen by both cameras);
+* the point is on or below the table (the table is covered in black paper: no return), or
+  the ray comes from below the table (which blocks it);
+* a seeded dark patch (``dropout_patches`` discs in the sensor's x, y) covers it.
+
+Depth gets Gaussian noise along the ray. Real scan sets are replayed instead, optionally
+resampled to a coarser grid in the sensor's x, y.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["SensorModel", "RayScene", "simulate_view", "replay_view", "TABLE_EPS_M",
+           "MAX_RAYS"]
+
+#: Points this close above the table (metres) count as table: the floor threshold of 2.2.2.
+TABLE_EPS_M = 1e-4
+#: Largest ray grid one view may cast (guards against a spacing far too fine for the object).
+MAX_RAYS = 4_000_000
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Range-sensor settings (SI units; the defaults are the report's, section 2.2.1).
+
+    Attributes
+    ----------
+    spacing_m : float
+        Sample spacing on the square grid in the sensor's x, y, metres (report: 1 mm).
+    noise_sigma_m : float
+        Standard deviation of the depth noise along the ray, metres (report: 15 um).
+    grazing_limit_deg : float
+        No return where the surface normal is further than this from the reversed ray.
+    dropout_patches : int
+        Number of seeded dark discs with no return.
+    dropout_radius_m : float
+        Radius of each dark disc, metres.
+    standoff_m : float
+        Distance from the object's centre to the sensor origin along the view, metres.
+    table_z : float
+        Height of the table plane in the world, metres.
+    """
+
+    spacing_m: float = 1e-3
+    noise_sigma_m: float = 15e-6
+    grazing_limit_deg: float = 75.0
+    dropout_patches: int = 0
+    dropout_radius_m: float = 3e-3
+    standoff_m: float = 0.3
+    table_z: float = 0.0
+
+    def __post_init__(self):
+        checks = [("spacing_m", self.spacing_m > 0, "a positive spacing in metres"),
+                  ("noise_sigma_m", self.noise_sigma_m >= 0, "a non-negative sigma in metres"),
+                  ("grazing_limit_deg", 0 < self.grazing_limit_deg <= 90,
+                   "an angle in (0, 90] degrees"),
+                  ("dropout_patches", self.dropout_patches >= 0, "a non-negative count"),
+                  ("dropout_radius_m", self.dropout_radius_m > 0, "a positive radius in metres"),
+                  ("standoff_m", self.standoff_m > 0, "a positive distance in metres")]
+        for name, ok, want in checks:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and ok):
+                raise ValueError(f"SensorModel.{name}: expected {want}, got {value!r}")
+        if int(self.dropout_patches) != self.dropout_patches:
+            raise ValueError(f"SensorModel.dropout_patches: expected an integer, got "
+                             f"{self.dropout_patches!r}")
+
+
+class RayScene:
+    """A triangle mesh ready for ray casting (build once, cast many views).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+        World coordinates, metres.
+    triangles : (m, 3) int
+        Vertex indices.
+    """
+
+    def __init__(self, vertices, triangles):
+        import open3d as o3d
+
+        V = np.asarray(vertices, dtype=np.float32)
+        F = np.asarray(triangles, dtype=np.uint32)
+        self._scene = o3d.t.geometry.RaycastingScene()
+        self._scene.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
+        lo, hi = V.min(axis=0).astype(np.float64), V.max(axis=0).astype(np.float64)
+        #: (8, 3) float64 corners of the world bounding box, metres.
+        self.corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                                 for z in (lo[2], hi[2])])
+
+    @classmethod
+    def from_mesh(cls, mesh) -> RayScene:
+        """From any object with ``vertices`` and ``triangles`` (e.g. a ``MeshObject``)."""
+        return cls(mesh.vertices, mesh.triangles)
+
+    def cast(self, rays: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """First hits of ``(n, 6)`` rays (origin, unit direction): ``t_hit (n,)`` (inf on a
+        miss) and ``normals (n, 3)`` of the triangles hit."""
+        import open3d as o3d
+
+        out = self._scene.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+        return (out["t_hit"].numpy().astype(np.float64),
+                out["primitive_normals"].numpy().astype(np.float64))
+
+
+def _grid(lo: float, hi: float, offset: float, spacing: float) -> np.ndarray:
+    """Grid coordinates ``(i + offset) * spacing`` covering ``[lo, hi]``."""
+    i = np.arange(np.floor(lo / spacing - offset), np.ceil(hi / spacing - offset) + 1)
+    return (i + offset) * spacing
+
+
+def simulate_view(scene: RayScene, T_world_sensor, sensor: SensorModel,
+                  rng: np.random.Generator) -> np.ndarray:
+    """Ray-cast one orthographic range view.
+
+    Parameters
+    ----------
+    scene : RayScene
+        The object.
+    T_world_sensor : (4, 4) float64
+        TRUE sensor pose; the sensor looks down its -z.
+    sensor : SensorModel
+        Spacing, noise, grazing limit, dropout, table height.
+    rng : numpy Generator
+        Draws, in order: the grid's sub-spacing offset (2 values), the depth noise (one per
+        ray hitting the object), then the dropout discs. Same seed, same view -> same points.
+
+    Returns
+    -------
+    (n, 3) float64
+        Points in the sensor frame, metres (z = -depth below the sensor plane).
+    """
+    T = np.asarray(T_world_sensor, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    s = sensor.spacing_m
+    C = (scene.corners - t) @ R  # bounding-box corners in the sensor frame
+    offset = rng.random(2)
+    gx = _grid(C[:, 0].min(), C[:, 0].max(), offset[0], s)
+    gy = _grid(C[:, 1].min(), C[:, 1].max(), offset[1], s)
+    if gx.size * gy.size > MAX_RAYS:
+        raise ValueError(f"simulate_view: expected at most {MAX_RAYS} rays, got "
+                         f"{gx.size} x {gy.size} at spacing {s * 1e3:g} mm (spacing too fine "
+                         f"for an object this size)")
+    X, Y = (a.ravel() for a in np.meshgrid(gx, gy, indexing="xy"))
+    # Start the rays just in front of the object (float32 depth stays precise); nothing
+    # behind the sensor plane (z > 0) is seen.
+    z0 = min(0.0, float(C[:, 2].max()) + 1e-3)
+    origins = t + np.column_stack([X, Y, np.full_like(X, z0)]) @ R.T
+    direction = -R[:, 2]
+    t_hit, normals = scene.cast(np.hstack([origins, np.broadcast_to(direction, origins.shape)]))
+    hit = np.isfinite(t_hit)
+    # Winding may be inward or open (holes): only the angle to the ray matters.
+    cos = np.abs(normals @ direction)
+    hit &= cos >= np.cos(np.deg2rad(sensor.grazing_limit_deg)) - 1e-9
+    # A ray leaving the sensor plane below the table meets the table before any object.
+    hit &= t[2] + X * R[2, 0] + Y * R[2, 1] > sensor.table_z
+    depth = t_hit[hit]
+    if sensor.noise_sigma_m > 0:
+        depth = depth + rng.normal(0.0, sensor.noise_sigma_m, depth.shape[0])
+    P = np.column_stack([X[hit], Y[hit], z0 - depth])
+    P = _cut_table(P, T, sensor)
+    return _dropout(P, sensor, rng)
+
+
+def _cut_table(P: np.ndarray, T: np.ndarray, sensor: SensorModel) -> np.ndarray:
+    """Drop measured points on or below the table (the report's floor threshold)."""
+    z_world = P @ T[2, :3] + T[2, 3]
+    return P[z_world > sensor.table_z + TABLE_EPS_M]
+
+
+def _dropout(P: np.ndarray, sensor: SensorModel, rng: np.random.Generator) -> np.ndarray:
+    """Remove ``dropout_patches`` seeded discs (centred on returned points) in sensor x, y."""
+    k = int(sensor.dropout_patches)
+    if k == 0 or P.shape[0] == 0:
+        return P
+    centres = P[rng.choice(P.shape[0], size=min(k, P.shape[0]), replace=False), :2]
+    d2 = ((P[:, None, :2] - centres[None]) ** 2).sum(axis=2)
+    return P[(d2 > sensor.dropout_radius_m ** 2).all(axis=1)]
+
+
+def replay_view(points_sensor, T_world_sensor, native_spacing_m: float, sensor: SensorModel,
+                rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    """Replay a real scan: table cut, grid resampling to ``sensor.spacing_m``, dropout.
+
+    Resampling keeps, per ``spacing_m`` cell of the sensor's x, y grid, the real sample
+    nearest to the cell centre (no averaging across depth edges). It happens only when the
+    spacing is coarser than the scan's native spacing. No noise is added: the data is real.
+
+    Returns
+    -------
+    points : (n, 3) float64
+        Points in the sensor frame, metres.
+    spacing_m : float
+        Effective spacing: ``max(sensor.spacing_m, native_spacing_m)``.
+    """
+    P = _cut_table(np.asarray(points_sensor, dtype=np.float64),
+                   np.asarray(T_world_sensor, dtype=np.float64), sensor)
+    s = sensor.spacing_m
+    if s > native_spacing_m and P.shape[0]:
+        offset = rng.random(2) * s
+        cell = np.floor((P[:, :2] - offset) / s)
+        d2 = (((cell + 0.5) * s + offset - P[:, :2]) ** 2).sum(axis=1)
+        order = np.lexsort((d2, cell[:, 1], cell[:, 0]))
+        c = cell[order]
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = (c[1:] != c[:-1]).any(axis=1)
+        P = P[np.sort(order[first])]
+    return _dropout(P, sensor, rng), max(s, float(native_spacing_m))
+
