@@ -1,0 +1,375 @@
+"""The Rerun layer: one small ``log_*`` function per message kind, one blueprint.
+
+Entity paths mirror frames: everything 3D is under ``world`` (z up, table at z = 0); a scan's
+entity ``world/scans/view_<k>`` carries its ``T_world_sensor`` as a ``Transform3D`` and its
+points in the sensor frame, so re-logging the transform (registered pose) moves the points.
+
+* ``world/scans/view_<k>`` scan k, coloured by view       * ``world/fused`` fused model
+* ``world/patches`` patch centres + normals (Arrows3D)     * ``world/view_sphere`` votes per cell
+* ``world/grasps/candidates``, ``world/grasps/best``       * ``world/sensor`` chosen next view
+* ``registration/*``, ``timing/*``, ``grasp/*``, ``result/*`` scalars  * ``log`` text log
+
+Timelines: ``view`` counts the views taken in the run (0 = first scan); ``wall_time`` is the
+message's own ``stamp`` (Rerun adds ``log_time`` by itself). Only this module and the recorder
+import rerun, and only inside functions, so importing it (or using :class:`NullRecorder`) is free.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from common.geometry import azel_from_direction, direction_from_azel, sensor_pose_from_direction
+
+__all__ = ["generate_blueprint", "open_recording", "close_recording", "log_scan", "log_fused",
+           "log_patches", "log_grasps", "log_decision", "log_registration", "log_result",
+           "log_error", "log_text", "log_timing", "view_color", "Recorder", "NullRecorder"]
+
+#: Distinct colours for views 0, 1, 2, ... (cycled).
+_PALETTE = np.array([[31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
+                     [148, 103, 189], [140, 86, 75], [227, 119, 194], [127, 127, 127],
+                     [188, 189, 34], [23, 190, 207]], dtype=np.uint8)
+#: View-sphere cells: grey with no vote, shading to red with the most votes.
+_GREY, _HOT = np.array([170.0, 170.0, 170.0]), np.array([230.0, 30.0, 30.0])
+
+
+def view_color(view_index: int) -> np.ndarray:
+    """``(3,) uint8`` RGB colour of view ``view_index``."""
+    return _PALETTE[int(view_index) % len(_PALETTE)]
+
+
+def _quality_colors(q) -> np.ndarray:
+    """``(n, 3) uint8``: red (0) through yellow to green (1)."""
+    q = np.clip(np.asarray(q, dtype=np.float64), 0.0, 1.0)[:, None]
+    red, yellow, green = np.array([220, 40, 40]), np.array([240, 200, 30]), np.array([40, 180, 60])
+    lo = red + (yellow - red) * np.clip(2 * q, 0, 1)
+    return np.where(q < 0.5, lo, yellow + (green - yellow) * np.clip(2 * q - 1, 0, 1)).astype(
+        np.uint8)
+
+
+def _set_times(rec, view: int | None, stamp: float | None) -> None:
+    if view is not None:
+        rec.set_time("view", sequence=max(0, int(view)))
+    rec.set_time("wall_time", timestamp=stamp if stamp else time.time())
+
+
+def _transform(T):
+    import rerun as rr
+    T = np.asarray(T, dtype=np.float64)
+    return rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3])
+
+
+def generate_blueprint():
+    """The viewer layout: the 3D scene left; registration, timing and the text log right."""
+    import rerun.blueprint as rrb
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="world", name="Scene"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="registration", name="Registration"),
+                rrb.TimeSeriesView(origin="timing", name="Stage times (ms)"),
+                rrb.TimeSeriesView(origin="grasp", name="Grasp quality"),
+                rrb.TextLogView(origin="log", name="Decisions"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=False,
+    )
+
+
+def open_recording(path: str | Path | None = None, application_id: str = "nbv",
+                   recording_id: str | None = None, spawn: bool = False,
+                   connect_url: str | None = None, serve_web: bool = False, *,
+                   run_dir: str | Path = "runs", viewer_port: int = 9876):
+    """A ``RecordingStream`` that saves to an ``.rrd`` and optionally streams to a viewer.
+
+    Parameters
+    ----------
+    path : path, optional
+        The ``.rrd`` to write (default ``<run_dir>/<recording_id>/recording.rrd``).
+    application_id, recording_id : str
+        Processes sharing both log into one recording (default id: the local time).
+    spawn : bool
+        Start a native viewer on ``viewer_port`` and stream to it.
+    connect_url : str, optional
+        Stream to a running viewer, e.g. ``rerun+http://127.0.0.1:9876/proxy``.
+    serve_web : bool
+        Host a gRPC server on 127.0.0.1 and a web viewer for it; the URL goes to stderr.
+    """
+    import rerun as rr
+
+    recording_id = recording_id or time.strftime("run-%Y%m%d-%H%M%S")
+    path = Path(path) if path is not None else Path(run_dir) / recording_id / "recording.rrd"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(application_id, recording_id=recording_id)
+    sinks = [rr.FileSink(str(path))]
+    if spawn:
+        rr.spawn(port=viewer_port, connect=False, recording=rec)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{viewer_port}/proxy"))
+    if connect_url:
+        sinks.append(rr.GrpcSink(connect_url))
+    server = None
+    if serve_web:
+        server = rr.GrpcServerSink(bind_ip="127.0.0.1", port=0)  # loopback, not 0.0.0.0
+        sinks.append(server)
+    rec.set_sinks(*sinks)
+    if server is not None:
+        rr.serve_web_viewer(web_port=0, open_browser=False, connect_to=server.uri)
+        print(f"rerun: web viewer connects to {server.uri}", file=sys.stderr)
+    rec.send_blueprint(generate_blueprint())
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    return rec
+
+
+def close_recording(rec) -> None:
+    """Flush and close every sink (writes the ``.rrd`` footer)."""
+    rec.flush()
+    rec.disconnect()
+
+
+# -- one function per kind of thing ---------------------------------------------------------
+def log_scan(rec, scan, view_index: int, T_world_sensor=None) -> None:
+    """Scan ``view_index`` at ``world/scans/view_<k>``: its pose and its sensor-frame points.
+
+    ``T_world_sensor`` (``(4, 4) float64``, e.g. the registered pose) replaces the scan's
+    nominal ``scan.T_world_sensor``.
+    """
+    import rerun as rr
+    _set_times(rec, view_index, scan.stamp)
+    T = scan.T_world_sensor if T_world_sensor is None else T_world_sensor
+    path = f"world/scans/view_{int(view_index)}"
+    rec.log(path, _transform(T), rr.Points3D(scan.points, colors=view_color(view_index),
+                                             radii=0.5 * scan.spacing_m))
+
+
+def log_fused(rec, fused) -> None:
+    """The fused model at ``world/fused``, each point coloured by its view direction."""
+    import rerun as rr
+    _set_times(rec, len(fused.views) - 1, fused.stamp)
+    colors = ((np.asarray(fused.view_dirs) + 1.0) * 127.5).astype(np.uint8)
+    rec.log("world/fused", rr.Points3D(fused.points, colors=colors, radii=0.0008))
+
+
+def log_patches(rec, patches, normal_length_m: float = 0.01) -> None:
+    """Patch centres (sized by point count) and normals (``normal_length_m`` long)."""
+    import rerun as rr
+    _set_times(rec, patches.n_views - 1, None)
+    n = len(patches.centres)
+    colors = _PALETTE[np.arange(n) % len(_PALETTE)]
+    sizes = 0.001 + 0.002 * np.sqrt(np.asarray(patches.n_points, dtype=np.float64)
+                                    / max(1, int(np.max(patches.n_points, initial=1))))
+    rec.log("world/patches",
+            rr.Points3D(patches.centres, colors=colors, radii=sizes),
+            rr.Arrows3D(origins=patches.centres, vectors=patches.normals * normal_length_m,
+                        colors=colors))
+
+
+def _grasp_strip(g, finger_m: float) -> np.ndarray:
+    """``(4, 3)``: finger 1 tip, contact 1, contact 2, finger 2 tip (fingers along normals)."""
+    return np.stack([g.p1 + g.n1 * finger_m, g.p1, g.p2, g.p2 + g.n2 * finger_m])
+
+
+def log_grasps(rec, grasp_set, finger_m: float = 0.01) -> None:
+    """All candidates coloured by quality, the best one thicker; ``grasp/best_quality``."""
+    import rerun as rr
+    _set_times(rec, grasp_set.n_views - 1, grasp_set.stamp)
+    grasps = list(grasp_set.grasps)
+    q = np.array([g.quality for g in grasps], dtype=np.float64)
+    strips = [_grasp_strip(g, finger_m) for g in grasps]
+    rec.log("world/grasps/candidates",
+            rr.LineStrips3D(strips, colors=_quality_colors(q) if grasps else None, radii=0.0004))
+    if grasps:
+        best = grasps[int(np.argmax(q))]
+        rec.log("world/grasps/best", rr.LineStrips3D([_grasp_strip(best, finger_m)],
+                                                     colors=[[40, 220, 80]], radii=0.0015))
+        rec.log("grasp/best_quality", rr.Scalars(float(q.max())))
+    else:
+        rec.log("world/grasps/best", rr.LineStrips3D([]))
+    rec.log("grasp/force_closure", rr.Scalars(float(grasp_set.force_closure)))
+
+
+def log_decision(rec, decision, sphere_directions, radius_m: float = 0.3) -> None:
+    """Votes on the view sphere, the chosen view as ``world/sensor``, and a ``log`` line.
+
+    Parameters
+    ----------
+    decision : ViewDecision
+    sphere_directions : (n, 3) float64
+        Unit directions of ``decision.cell_ids``, same order.
+    radius_m : float
+        Radius at which the sphere and the sensor are drawn, metres.
+    """
+    import rerun as rr
+    d = np.asarray(sphere_directions, dtype=np.float64)
+    ids = np.asarray(decision.cell_ids)
+    if d.shape != (len(ids), 3):
+        raise ValueError(f"sphere_directions: expected shape ({len(ids)}, 3) for "
+                         f"{len(ids)} cells, got {d.shape}")
+    _set_times(rec, decision.step, None)
+    votes = np.asarray(decision.votes, dtype=np.float64)
+    w = votes / votes.max() if votes.size and votes.max() > 0 else np.zeros_like(votes)
+    colors = (_GREY + (_HOT - _GREY) * w[:, None]).astype(np.uint8)
+    colors[np.isin(ids, list(decision.seen))] = (40, 90, 220)
+    colors[np.isin(ids, list(decision.excluded))] = (60, 60, 60)
+    rec.log("world/view_sphere",
+            rr.Points3D(d * radius_m, colors=colors, radii=0.003 + 0.012 * w, show_labels=False,
+                        labels=[f"cell {i}: {v:g} votes" for i, v in zip(ids, votes, strict=True)]))
+    if decision.chosen_id is None:
+        text = f"step {decision.step}: stop; {decision.reason}"
+    else:
+        hit = np.flatnonzero(ids == decision.chosen_id)
+        if hit.size:
+            direction, n_votes = d[hit[0]], float(votes[hit[0]])
+        elif None not in (decision.chosen_azimuth_deg, decision.chosen_elevation_deg):
+            direction = direction_from_azel(decision.chosen_azimuth_deg,
+                                            decision.chosen_elevation_deg, degrees=True)
+            n_votes = 0.0
+        else:
+            raise ValueError(f"decision: chosen cell {decision.chosen_id} is not among the "
+                             f"{len(ids)} cell_ids and has no azimuth/elevation")
+        az, el = azel_from_direction(direction, degrees=True)
+        T_world_sensor = sensor_pose_from_direction(direction, standoff=radius_m)
+        rec.log("world/sensor", _transform(T_world_sensor),
+                # the sensor looks down its own -z
+                rr.Arrows3D(origins=[[0.0, 0.0, 0.0]], vectors=[[0.0, 0.0, -0.5 * radius_m]],
+                            colors=[[255, 200, 0]], radii=0.002))
+        text = (f"step {decision.step}: next view cell {decision.chosen_id} (az {float(az):.1f} "
+                f"deg, el {float(el):.1f} deg) with {n_votes:g} of {decision.total_votes:g} "
+                f"votes; {decision.reason}")
+    rec.log("log", rr.TextLog(text, level="INFO"))
+
+
+def log_registration(rec, report, view_index: int | None = None) -> None:
+    """``registration/*`` scalars, ``timing/registration_ms`` and a ``log`` line."""
+    import rerun as rr
+    _set_times(rec, view_index, None)
+    values = {"correspondences": report.correspondences, "fitness": report.fitness,
+              "mean_error_mm": report.mean_error_mm, "pose_error_mm": report.pose_error_mm,
+              "pose_error_deg": report.pose_error_deg, "correction_mm": report.correction_mm}
+    for name, value in values.items():
+        if value is not None:
+            rec.log(f"registration/{name}", rr.Scalars(float(value)))
+    rec.log("timing/registration_ms", rr.Scalars(1e3 * report.elapsed_s))
+    verdict = "accepted" if report.accepted else "rejected"
+    err = "n/a" if report.mean_error_mm is None else f"{report.mean_error_mm:.3f} mm"
+    rec.log("log", rr.TextLog(f"view {report.view_id}: registration {verdict} ({report.rule}: "
+                              f"{report.reason}); mean error {err}, {report.correspondences} "
+                              "correspondences", level="INFO" if report.accepted else "WARN"))
+
+
+def log_result(rec, result, finger_m: float = 0.01) -> None:
+    """The run's answer: ``result/quality_after`` per view, the grasp, a ``log`` line."""
+    import rerun as rr
+    for k, q in enumerate(result.quality_after):
+        rec.set_time("view", sequence=k)
+        rec.log("result/quality_after", rr.Scalars(float(q)))
+    _set_times(rec, max(0, len(result.views) - 1), result.stamp)
+    if result.grasp is not None:
+        rec.log("world/grasps/best", rr.LineStrips3D([_grasp_strip(result.grasp, finger_m)],
+                                                     colors=[[40, 220, 80]], radii=0.0015))
+    verdict = "found a grasp" if result.success else "no grasp"
+    quality = "" if result.grasp is None else f", quality {result.grasp.quality:.3f}"
+    rec.log("log", rr.TextLog(f"run {result.run_id} on {result.object}: {verdict} after "
+                              f"{len(result.views)} views{quality}; {result.reason}",
+                              level="INFO" if result.success else "WARN"))
+
+
+def log_error(rec, report) -> None:
+    """An ``ErrorReport`` as an ERROR line on ``log``."""
+    import rerun as rr
+    _set_times(rec, None, report.stamp)
+    rec.log("log", rr.TextLog(f"{report.service} on {report.key}: {report.error}",
+                              level="ERROR"))
+
+
+def log_text(rec, text: str, level: str = "INFO") -> None:
+    """One line on the ``log`` entity (``level``: TRACE, DEBUG, INFO, WARN, ERROR, CRITICAL)."""
+    import rerun as rr
+    rec.log("log", rr.TextLog(str(text), level=level.upper()))
+
+
+def log_timing(rec, stage: str, elapsed_s: float) -> None:
+    """``timing/<stage>_ms``: how long one stage took (given in seconds, plotted in ms)."""
+    import rerun as rr
+    rec.log(f"timing/{stage}_ms", rr.Scalars(1e3 * float(elapsed_s)))
+
+
+# -- the same calls with or without a recording ---------------------------------------------
+class Recorder:
+    """Bound ``log_*`` calls on one ``RecordingStream``."""
+
+    def __init__(self, rec):
+        self.rec = rec
+
+    def log_scan(self, scan, view_index: int, T_world_sensor=None) -> None:
+        log_scan(self.rec, scan, view_index, T_world_sensor)
+
+    def log_fused(self, fused) -> None:
+        log_fused(self.rec, fused)
+
+    def log_patches(self, patches) -> None:
+        log_patches(self.rec, patches)
+
+    def log_grasps(self, grasp_set) -> None:
+        log_grasps(self.rec, grasp_set)
+
+    def log_decision(self, decision, sphere_directions) -> None:
+        log_decision(self.rec, decision, sphere_directions)
+
+    def log_registration(self, report, view_index: int | None = None) -> None:
+        log_registration(self.rec, report, view_index)
+
+    def log_result(self, result) -> None:
+        log_result(self.rec, result)
+
+    def log_error(self, report) -> None:
+        log_error(self.rec, report)
+
+    def log_text(self, text: str, level: str = "INFO") -> None:
+        log_text(self.rec, text, level)
+
+    def log_timing(self, stage: str, elapsed_s: float) -> None:
+        log_timing(self.rec, stage, elapsed_s)
+
+    def close(self) -> None:
+        close_recording(self.rec)
+
+
+class NullRecorder:
+    """Stands in for :class:`Recorder` when recording is off, so callers never branch."""
+
+    def log_scan(self, scan, view_index: int, T_world_sensor=None) -> None:
+        pass
+
+    def log_fused(self, fused) -> None:
+        pass
+
+    def log_patches(self, patches) -> None:
+        pass
+
+    def log_grasps(self, grasp_set) -> None:
+        pass
+
+    def log_decision(self, decision, sphere_directions) -> None:
+        pass
+
+    def log_registration(self, report, view_index: int | None = None) -> None:
+        pass
+
+    def log_result(self, result) -> None:
+        pass
+
+    def log_error(self, report) -> None:
+        pass
+
+    def log_text(self, text: str, level: str = "INFO") -> None:
+        pass
+
+    def log_timing(self, stage: str, elapsed_s: float) -> None:
+        pass
+
+    def close(self) -> None:
+        pass

@@ -1,0 +1,508 @@
+"""Thin helpers over zenoh: sessions, typed publish/subscribe, request/reply, liveliness.
+
+Every payload is a :mod:`common.messages` object encoded by :func:`common.codec.encode`.
+Inputs are decoded and validated on arrival; a bad one is answered (``reply_err``) or reported
+(an ``ErrorReport`` on the service's error key), never silently dropped, and never stops the
+service. Subscribers and queryables hand their samples to one worker thread through a bounded
+FIFO, so slow handlers (ICP, ray casting) never run on zenoh's network threads and a full
+queue pushes back on the sender instead of losing what was already accepted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterable
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+from common.codec import DecodeError, decode, encode
+from common.keys import KeySpace, check_chunk
+from common.messages import ErrorReport, now
+from common.zenoh_config import zenoh_error_text
+
+__all__ = [
+    "TransportError", "RemoteError", "RequestTimeoutError", "NoResponderError",
+    "ServiceUnavailableError", "QoS", "qos_for", "open_session", "wait_connected",
+    "Publisher", "publish", "Subscription", "subscribe", "serve_queryable", "request",
+    "AliveInfo", "AliveHandle", "declare_alive", "list_alive", "wait_for", "default_instance",
+]
+
+log = logging.getLogger("nbv.transport")
+
+MSGPACK = "application/msgpack"
+#: zenoh's own ``reply_err`` text when a query times out before every queryable answered.
+_ZENOH_TIMEOUT_TEXT = "Timeout"
+
+
+class TransportError(RuntimeError):
+    """A zenoh operation failed; the text names the key and what went wrong."""
+
+
+class RemoteError(TransportError):
+    """The remote queryable answered with an error; ``text`` is its message."""
+
+    def __init__(self, key: str, text: str):
+        super().__init__(f"{key}: the service replied with an error: {text}")
+        self.key, self.text = key, text
+
+
+class RequestTimeoutError(TransportError, TimeoutError):
+    """No reply within the timeout."""
+
+    def __init__(self, key: str, timeout_s: float):
+        super().__init__(f"{key}: no reply within the {timeout_s:g} s timeout "
+                         "(the service is busy or stuck)")
+        self.key, self.timeout_s = key, timeout_s
+
+
+class NoResponderError(TransportError):
+    """No queryable matched the key."""
+
+    def __init__(self, key: str):
+        super().__init__(f"{key}: no queryable answered: expected a running service serving "
+                         "this key (check `nbv status`)")
+        self.key = key
+
+
+class ServiceUnavailableError(TransportError, TimeoutError):
+    """:func:`wait_for` timed out; ``missing`` lists the services that never appeared."""
+
+    def __init__(self, missing: list[str], present: list[str], timeout_s: float):
+        super().__init__(f"expected service(s) {', '.join(missing)} to be alive within "
+                         f"{timeout_s:g} s; alive: {', '.join(present) or 'none'}")
+        self.missing, self.present = missing, present
+
+
+# -- quality of service ---------------------------------------------------------------------
+@dataclass(frozen=True)
+class QoS:
+    """Delivery settings: ``congestion`` is ``"block"`` or ``"drop"``; ``priority`` a zenoh
+    ``Priority`` name in lower case."""
+
+    congestion: str = "block"
+    reliable: bool = True
+    priority: str = "data"
+
+    def zenoh_kwargs(self) -> dict:
+        import zenoh
+        return {"congestion_control": getattr(zenoh.CongestionControl, self.congestion.upper()),
+                "priority": getattr(zenoh.Priority, self.priority.upper())}
+
+
+#: Point clouds and state messages block rather than drop (a lost scan or decision stalls a
+#: run); error reports drop, so a flood of bad input can never stall the service reporting it.
+_QOS = {"ErrorReport": QoS("drop", True, "data_low")}
+_DEFAULT_QOS = QoS()
+
+
+def qos_for(msg_type) -> QoS:
+    """QoS for a message class, instance or class name (``None``: the default)."""
+    if msg_type is None:
+        return _DEFAULT_QOS
+    name = msg_type if isinstance(msg_type, str) else (
+        msg_type.__name__ if isinstance(msg_type, type) else type(msg_type).__name__)
+    return _QOS.get(name, _DEFAULT_QOS)
+
+
+def _encoding(type_name: str):
+    import zenoh
+    return zenoh.Encoding(MSGPACK).with_schema(type_name)
+
+
+# -- sessions -------------------------------------------------------------------------------
+def _endpoints(config, what: str) -> list[str]:
+    value = json.loads(config.get_json(f"{what}/endpoints"))
+    if isinstance(value, dict):  # zenoh's per-mode default
+        return [e for per_mode in value.values() for e in per_mode]
+    return list(value or [])
+
+
+@contextmanager
+def open_session(config, *, wait_connected_s: float | None = None):
+    """Open a zenoh session for the ``with`` block and close it after.
+
+    Parameters
+    ----------
+    config : zenoh.Config
+    wait_connected_s : float, optional
+        Also wait this long (seconds) for a link to a router or peer; ``TransportError``
+        naming the connect endpoints if none comes up.
+    """
+    import zenoh
+
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise TransportError(f"could not open a zenoh session (listen "
+                             f"{_endpoints(config, 'listen')}, connect "
+                             f"{_endpoints(config, 'connect')}): {zenoh_error_text(exc)}") \
+            from exc
+    try:
+        if wait_connected_s is not None and not wait_connected(session, wait_connected_s):
+            raise TransportError(f"expected a router or peer at {_endpoints(config, 'connect')}, "
+                                 f"none reachable within {wait_connected_s:g} s")
+        yield session
+    finally:
+        session.close()
+
+
+def wait_connected(session, timeout_s: float) -> bool:
+    """Whether the session has a router or peer link within ``timeout_s`` seconds."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        info = session.info
+        if info.routers_zid() or info.peers_zid():
+            return True
+        if time.monotonic() >= deadline:
+            return False
+        time.sleep(0.02)
+
+
+# -- publish --------------------------------------------------------------------------------
+class Publisher:
+    """A declared zenoh publisher on one concrete key that encodes messages.
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    key : str
+        Concrete key (no wildcards).
+    msg_type : message class, optional
+        When given, :meth:`put` refuses other types and the QoS is chosen for it.
+    qos : QoS, optional
+        Overrides :func:`qos_for`.
+    """
+
+    def __init__(self, session, key: str, msg_type: type | None = None, qos: QoS | None = None):
+        import zenoh
+
+        self.key, self.msg_type = key, msg_type
+        qos = qos or qos_for(msg_type)
+        kwargs = qos.zenoh_kwargs()
+        if msg_type is not None:
+            kwargs["encoding"] = _encoding(msg_type.__name__)
+        reliability = zenoh.Reliability.RELIABLE if qos.reliable else zenoh.Reliability.BEST_EFFORT
+        self._pub = session.declare_publisher(key, reliability=reliability, **kwargs)
+
+    def put(self, msg) -> None:
+        if self.msg_type is not None and not isinstance(msg, self.msg_type):
+            raise TypeError(f"publisher on {self.key}: expected a {self.msg_type.__name__}, "
+                            f"got {type(msg).__name__}")
+        self._pub.put(encode(msg), encoding=_encoding(type(msg).__name__))
+
+    def close(self) -> None:
+        self._pub.undeclare()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def publish(session, key: str, msg) -> None:
+    """Encode and put one message on a concrete key with its QoS (reliable, the put default)."""
+    session.put(key, encode(msg), encoding=_encoding(type(msg).__name__),
+                **qos_for(msg).zenoh_kwargs())
+
+
+def _report(session, error_key: str | None, service: str, key: str, text: str) -> None:
+    log.warning("%s: %s", key, text)
+    if error_key is None:
+        return
+    try:
+        publish(session, error_key, ErrorReport(service=service, key=key, error=text, stamp=now()))
+    except Exception as exc:  # reporting must never take the receiving loop down with it
+        log.error("could not publish an ErrorReport on %s: %s", error_key, exc)
+
+
+# -- workers --------------------------------------------------------------------------------
+class _Worker:
+    """Drains a zenoh entity declared with a FIFO channel on one thread."""
+
+    def __init__(self, entity, process: Callable, name: str):
+        self._entity, self._process = entity, process
+        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        for item in self._entity.handler:
+            try:
+                self._process(item)
+            except Exception:  # last guard: one bad item must not end the loop
+                log.exception("%s: unexpected error while handling an input", self._thread.name)
+
+    @property
+    def key_expr(self) -> str:
+        return str(self._entity.key_expr)
+
+    def close(self, timeout_s: float = 0.5) -> None:
+        """Undeclare, then let the worker finish what was already queued (up to ``timeout_s``)."""
+        self._entity.undeclare()
+        self._thread.join(timeout_s)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class Subscription(_Worker):
+    """Returned by :func:`subscribe`; :meth:`close` undeclares it."""
+
+
+def subscribe(session, key_expr: str, handler: Callable, expected: type | None = None, *,
+              error_key: str | None = None, service: str = "nbv",
+              capacity: int = 64) -> Subscription:
+    """Subscribe with decoding: ``handler(msg)`` runs on one worker thread, in arrival order.
+
+    Parameters
+    ----------
+    key_expr : str
+        Key or wildcard, e.g. ``keys.scans()``.
+    handler : callable(msg) -> None
+    expected : message class, optional
+        Other types are reported, not handed over.
+    error_key, service : str
+        Where and as whom to publish an ``ErrorReport`` for an undecodable sample or a handler
+        failure (``None``: log only).
+    capacity : int
+        Samples queued before zenoh is made to wait.
+    """
+    import zenoh
+
+    def process(sample) -> None:
+        key = str(sample.key_expr)
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        try:
+            msg = decode(sample.payload.to_bytes(), expected)
+        except DecodeError as exc:
+            _report(session, error_key, service, key, f"rejected a sample: {exc}")
+            return
+        try:
+            handler(msg)
+        except Exception as exc:  # a handler bug on one input must not kill the subscription
+            log.exception("%s: handler failed", key)
+            _report(session, error_key, service, key,
+                    f"handler failed on a {type(msg).__name__}: {type(exc).__name__}: {exc}")
+
+    sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+    return Subscription(sub, process, f"sub {key_expr}")
+
+
+def serve_queryable(session, key: str, handler: Callable, expected: type | None = None, *,
+                    error_key: str | None = None, service: str = "nbv",
+                    capacity: int = 16) -> _Worker:
+    """Answer queries on ``key`` with ``handler(request_msg) -> reply_msg``.
+
+    Every query gets exactly one answer: the encoded reply, or ``reply_err`` with a text that
+    names the service, the key, what was expected and what arrived (bad payload, handler
+    exception, invalid reply). Bad requests are also reported on ``error_key``.
+    """
+    import zenoh
+
+    who = f"{service} on {key}"
+
+    def process(query) -> None:
+        with query:
+            payload = query.payload
+            if payload is None:
+                want = expected.__name__ if expected else "message"
+                query.reply_err(f"{who}: expected a {want} payload, got no payload",
+                                encoding=zenoh.Encoding.TEXT_PLAIN)
+                return
+            try:
+                msg = decode(payload.to_bytes(), expected)
+            except DecodeError as exc:
+                text = f"{who}: rejected the request: {exc}"
+                _report(session, error_key, service, key, text)
+                query.reply_err(text, encoding=zenoh.Encoding.TEXT_PLAIN)
+                return
+            try:
+                reply = handler(msg)
+                data = encode(reply)
+            except Exception as exc:  # the caller must hear why, not wait for a timeout
+                log.exception("%s: handler failed", who)
+                query.reply_err(f"{who}: failed on a {type(msg).__name__}: "
+                                f"{type(exc).__name__}: {exc}", encoding=zenoh.Encoding.TEXT_PLAIN)
+                return
+            query.reply(key, data, encoding=_encoding(type(reply).__name__))
+
+    queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))
+    return _Worker(queryable, process, f"queryable {key}")
+
+
+def _text(zbytes) -> str:
+    raw = zbytes.to_bytes()
+    return raw.decode("utf-8", errors="replace")
+
+
+def request(session, key: str, msg, expected: type | None = None, timeout_s: float = 10.0):
+    """Send ``msg`` to the queryable on ``key`` and return its decoded reply.
+
+    Parameters
+    ----------
+    msg : message or bytes
+        Bytes are sent unchanged (for tools and tests that send raw payloads).
+    expected : message class, optional
+        The reply must be of this type.
+    timeout_s : float
+        Seconds to wait for the reply.
+
+    Raises
+    ------
+    RequestTimeoutError
+        No reply within ``timeout_s`` (also a ``TimeoutError``).
+    RemoteError
+        The service answered with an error; its text is kept.
+    NoResponderError
+        No queryable serves ``key``.
+    TransportError
+        The reply could not be decoded as ``expected``.
+    """
+    import zenoh
+
+    if isinstance(msg, (bytes, bytearray)):
+        payload, encoding = bytes(msg), zenoh.Encoding.APPLICATION_OCTET_STREAM
+    else:
+        payload, encoding = encode(msg), _encoding(type(msg).__name__)
+    errors = []
+    replies = session.get(key, payload=payload, encoding=encoding, timeout=timeout_s,
+                          **qos_for(msg).zenoh_kwargs())
+    for reply in replies:
+        if reply.ok is not None:
+            try:
+                return decode(reply.ok.payload.to_bytes(), expected)
+            except DecodeError as exc:
+                raise TransportError(f"{key}: the reply could not be used: {exc}") from exc
+        errors.append(_text(reply.err.payload))
+    remote = [e for e in errors if e != _ZENOH_TIMEOUT_TEXT]
+    if remote:
+        raise RemoteError(key, remote[0])
+    if errors:
+        raise RequestTimeoutError(key, timeout_s)
+    raise NoResponderError(key)
+
+
+# -- liveliness -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class AliveInfo:
+    """One live service instance, from its liveliness token and info queryable."""
+
+    service: str
+    instance: str
+    key: str
+    version: str = "?"
+    pid: int | None = None
+    host: str = "?"
+    started: float | None = None
+
+    def as_dict(self) -> dict:
+        return {"service": self.service, "instance": self.instance, "key": self.key,
+                "version": self.version, "pid": self.pid, "host": self.host,
+                "started": self.started}
+
+
+class AliveHandle:
+    """The token and info queryable of :func:`declare_alive`; :meth:`close` withdraws both."""
+
+    def __init__(self, token, queryable, info: AliveInfo):
+        self._token, self._queryable, self.info = token, queryable, info
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+        self._token.undeclare()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def default_instance() -> str:
+    """``<host>-<pid>``, reduced to characters a key chunk allows."""
+    host = "".join(c if c.isalnum() or c in "-_." else "-" for c in socket.gethostname())
+    return f"{host or 'host'}-{os.getpid()}"
+
+
+def declare_alive(session, service: str, instance: str | None = None, version: str = "?", *,
+                  keys: KeySpace | None = None) -> AliveHandle:
+    """Declare the liveliness token ``<prefix>/alive/<service>/<instance>``.
+
+    Liveliness tokens carry no payload, so a queryable on the same key answers with the
+    instance's details as JSON: ``{service, instance, key, version, pid, host, started}``.
+    """
+    import zenoh
+
+    keys = keys or KeySpace()
+    instance = check_chunk(instance or default_instance(), "instance")
+    key = keys.alive(service, instance)
+    info = AliveInfo(service, instance, key, str(version), os.getpid(), socket.gethostname(),
+                     time.time())
+    data = json.dumps(info.as_dict()).encode()
+
+    def answer(query) -> None:
+        with query:
+            query.reply(key, data, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    token = session.liveliness().declare_token(key)
+    queryable = session.declare_queryable(key, answer)
+    return AliveHandle(token, queryable, info)
+
+
+def list_alive(session, timeout_s: float = 1.0, *, keys: KeySpace | None = None) -> list[AliveInfo]:
+    """Every live instance (by liveliness token), with the details its info queryable gives."""
+    keys = keys or KeySpace()
+    pattern = keys.alive_all()
+    live = {str(r.ok.key_expr) for r in session.liveliness().get(pattern, timeout=timeout_s)
+            if r.ok is not None}
+    details = {}
+    if live:
+        for reply in session.get(pattern, timeout=timeout_s):
+            if reply.ok is None:
+                continue
+            try:
+                details[str(reply.ok.key_expr)] = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                log.warning("%s: info reply is not JSON", reply.ok.key_expr)
+    out = []
+    for key in sorted(live):
+        try:
+            service, instance = keys.parse_alive(key)
+        except ValueError:
+            continue
+        d = details.get(key, {})
+        out.append(AliveInfo(service, instance, key, str(d.get("version", "?")), d.get("pid"),
+                             str(d.get("host", "?")), d.get("started")))
+    return out
+
+
+def wait_for(session, services: Iterable[str], timeout_s: float = 10.0, *,
+             keys: KeySpace | None = None) -> list[AliveInfo]:
+    """Wait until every named service has a live instance; return what is alive then.
+
+    Raises
+    ------
+    ServiceUnavailableError
+        Naming the services still missing after ``timeout_s`` seconds.
+    """
+    wanted = list(dict.fromkeys(services))
+    deadline = time.monotonic() + timeout_s
+    while True:
+        alive = list_alive(session, timeout_s=max(0.05, min(1.0, deadline - time.monotonic())),
+                           keys=keys)
+        present = sorted({a.service for a in alive})
+        missing = [s for s in wanted if s not in present]
+        if not missing:
+            return alive
+        if time.monotonic() >= deadline:
+            raise ServiceUnavailableError(missing, present, timeout_s)
+        time.sleep(0.05)

@@ -1,0 +1,1 @@
+"""Runtime for the services: router, supervisor (``nbv up``), status, service runner, echo."""

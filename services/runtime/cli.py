@@ -1,0 +1,138 @@
+"""Service commands: ``nbv serve``, ``nbv router``, ``nbv up``, ``nbv status``.
+
+Also runnable alone (``python -m services.runtime.cli ...``), which needs none of the other
+command modules. Heavy imports (zenoh) happen inside the handlers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+__all__ = ["SERVICES", "add_commands", "resolve_service", "main"]
+
+#: ``nbv serve <name>`` -> ``"module:function"``, the service's ``main(argv) -> int``.
+SERVICES: dict[str, str] = {
+    "echo": "services.runtime.echo:main",
+    "scanner": "services.scanner.main:main",
+    "fusion": "services.fusion.main:main",
+    "grasp": "services.grasp.main:main",
+    "planner": "services.planner.main:main",
+    "recorder": "services.runtime.recorder:main",
+}
+
+
+def resolve_service(name: str):
+    """The ``main`` callable registered for ``name``; ``ValueError`` if it does not exist."""
+    if name not in SERVICES:
+        raise ValueError(f"unknown service {name!r}: expected one of {sorted(SERVICES)}")
+    module_name, _, func_name = SERVICES[name].partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name is None or not module_name.startswith(exc.name):
+            raise  # the module exists but one of its own imports is missing
+        raise ValueError(f"service {name!r} is registered as {SERVICES[name]} but module "
+                         f"{module_name} does not exist (not written yet?)") from exc
+    func = getattr(module, func_name, None)
+    if not callable(func):
+        raise ValueError(f"service {name!r}: expected a callable {func_name} in {module_name}, "
+                         f"got {type(func).__name__}")
+    return func
+
+
+def _serve(args: argparse.Namespace) -> int:
+    return int(resolve_service(args.name)(list(args.service_args)) or 0)
+
+
+def _router(args: argparse.Namespace) -> int:
+    from services.runtime.router import run_router
+    return run_router(args)
+
+
+def _status(args: argparse.Namespace) -> int:
+    from services.runtime.status import run_status
+    return run_status(args)
+
+
+def _up(args: argparse.Namespace) -> int:
+    from common.config import load_config
+    from services.runtime.service import configure_logging
+    from services.runtime.supervisor import run_up
+
+    configure_logging(args.log_level, "up")
+    config = load_config(args.config)
+    if args.listen:
+        config = _with_endpoint(config, args.listen)
+    names = ([s.strip() for s in args.services.split(",") if s.strip()]
+             if args.services is not None else config.enabled_services)
+    return run_up(config, names, SERVICES, as_json=args.json, log_level=args.log_level)
+
+
+def _with_endpoint(config, endpoint: str):
+    from dataclasses import replace
+
+    from common.zenoh_config import check_endpoint
+    return replace(config, router=replace(config.router, endpoint=check_endpoint(endpoint)))
+
+
+def add_commands(subparsers) -> None:
+    """Register ``serve``, ``router``, ``up`` and ``status`` on the ``nbv`` parser."""
+    from services.runtime.router import add_router_args
+    from services.runtime.status import add_status_args
+
+    p = subparsers.add_parser(
+        "serve", help="run one service in the foreground",
+        description="Run one service until SIGINT/SIGTERM. Arguments after NAME go to the "
+                    "service (see `nbv serve NAME --help`).")
+    p.add_argument("name", choices=sorted(SERVICES), metavar="NAME",
+                   help=f"one of {', '.join(sorted(SERVICES))}")
+    p.add_argument("service_args", nargs=argparse.REMAINDER, metavar="ARGS",
+                   help="the service's own flags, e.g. --connect tcp/127.0.0.1:7447")
+    p.set_defaults(func=_serve)
+
+    p = subparsers.add_parser("router", help="run a zenoh router (loopback by default)",
+                              description="Run a zenoh router until SIGINT/SIGTERM.")
+    add_router_args(p)
+    p.set_defaults(func=_router)
+
+    p = subparsers.add_parser(
+        "up", help="start the router and the services; stop them all on Ctrl-C",
+        description="Start the router and the services from one config as child processes "
+                    "on loopback; SIGINT/SIGTERM stops every one within about 1 s.")
+    p.add_argument("--config", default=None, metavar="FILE",
+                   help="TOML merged over the embedded common/default_config.toml")
+    p.add_argument("--services", default=None, metavar="NAMES",
+                   help="comma-separated services to start (default: the enabled ones)")
+    p.add_argument("--listen", default=None, metavar="ENDPOINT",
+                   help="router endpoint (overrides the config's router.endpoint)")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object (router, children and pids) once started")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                   help="stderr log level of the supervisor and every child")
+    p.set_defaults(func=_up)
+
+    p = subparsers.add_parser("status", help="list live services and their versions",
+                              description="List live services (liveliness tokens).")
+    add_status_args(p)
+    p.set_defaults(func=_status)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="nbv", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    add_commands(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+    except ValueError as exc:
+        print(f"nbv {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

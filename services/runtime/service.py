@@ -1,0 +1,214 @@
+"""A small runner for service processes: flags, session, liveliness, clean exit on signals.
+
+A service is a ``setup(ctx)`` function that declares its subscribers and queryables through
+the :class:`ServiceContext`; :func:`service_main` turns it into an importable
+``main(argv) -> int``. SIGINT and SIGTERM set a stop event; the runner then undeclares
+everything and closes the session. A watchdog ends the process with ``os._exit`` if that has
+not happened within :data:`EXIT_DEADLINE_S`, so a stuck handler can never keep a service
+alive past its supervisor's grace period. Logs go to stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from common.keys import DEFAULT_PREFIX, KeySpace
+from common.zenoh_config import DEFAULT_MODE, add_connection_args, config_from_args
+
+__all__ = ["ServiceContext", "add_service_args", "run", "service_main", "package_version",
+           "configure_logging", "install_stop_handlers", "EXIT_DEADLINE_S"]
+
+#: Seconds from the stop signal to a forced exit.
+EXIT_DEADLINE_S = 1.5
+
+
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("nbv-grasp")
+    except PackageNotFoundError:
+        return "0+unknown"
+
+
+def configure_logging(level: str = "INFO", name: str = "nbv") -> logging.Logger:
+    """Log records of ``nbv.*`` to stderr, one line each, with the service name."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"%(asctime)s {name} %(levelname)s %(name)s: "
+                                           "%(message)s", "%H:%M:%S"))
+    root = logging.getLogger("nbv")
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+    root.propagate = False
+    return logging.getLogger(f"nbv.{name}")
+
+
+def add_service_args(parser: argparse.ArgumentParser, *, default_mode: str = DEFAULT_MODE,
+                     include_mode: bool = True) -> argparse.ArgumentParser:
+    """The connection flags plus ``--instance``, ``--prefix`` and ``--log-level``."""
+    add_connection_args(parser, include_mode=include_mode, default_mode=default_mode)
+    group = parser.add_argument_group("service")
+    group.add_argument("--instance", default=None,
+                       help="instance name in the liveliness key (default: <host>-<pid>)")
+    group.add_argument("--prefix", default=DEFAULT_PREFIX,
+                       help=f"key expression prefix (default: {DEFAULT_PREFIX})")
+    group.add_argument("--log-level", default="INFO",
+                       choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="stderr log level")
+    return parser
+
+
+@dataclass
+class ServiceContext:
+    """What a service's ``setup`` gets: the session, its keys and helpers that clean up.
+
+    Everything declared through :meth:`subscribe`, :meth:`serve` and :meth:`publisher` is
+    undeclared when the service stops.
+    """
+
+    name: str
+    instance: str
+    version: str
+    session: object
+    keys: KeySpace
+    args: argparse.Namespace
+    log: logging.Logger
+    stop_event: threading.Event
+    _closers: list = field(default_factory=list)
+
+    @property
+    def error_key(self) -> str:
+        return self.keys.error(self.name)
+
+    @property
+    def stopping(self) -> bool:
+        return self.stop_event.is_set()
+
+    def subscribe(self, key_expr: str, handler: Callable, expected: type | None = None, **kw):
+        from common.transport import subscribe
+        sub = subscribe(self.session, key_expr, handler, expected, error_key=self.error_key,
+                        service=self.name, **kw)
+        self._closers.append(sub.close)
+        return sub
+
+    def serve(self, key: str, handler: Callable, expected: type | None = None, **kw):
+        from common.transport import serve_queryable
+        worker = serve_queryable(self.session, key, handler, expected, error_key=self.error_key,
+                                 service=self.name, **kw)
+        self._closers.append(worker.close)
+        return worker
+
+    def publisher(self, key: str, msg_type: type | None = None):
+        from common.transport import Publisher
+        pub = Publisher(self.session, key, msg_type)
+        self._closers.append(pub.close)
+        return pub
+
+    def publish(self, key: str, msg) -> None:
+        from common.transport import publish
+        publish(self.session, key, msg)
+
+    def close(self) -> None:
+        """Undeclare in reverse order; keep going if one fails (the session closes anyway)."""
+        while self._closers:
+            closer = self._closers.pop()
+            try:
+                closer()
+            except Exception as exc:  # shutdown must reach session.close() regardless
+                self.log.warning("while stopping: %s", exc)
+
+
+def install_stop_handlers(stop: threading.Event, log: logging.Logger,
+                          deadline_s: float = EXIT_DEADLINE_S) -> None:
+    """SIGINT/SIGTERM set ``stop`` and arm a watchdog that forces the exit after ``deadline_s``."""
+
+    def on_signal(signum, _frame):
+        if stop.is_set():
+            return
+        log.info("received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+        timer = threading.Timer(deadline_s, _force_exit, args=(log, deadline_s))
+        timer.daemon = True
+        timer.start()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+
+def _force_exit(log: logging.Logger, deadline_s: float) -> None:
+    log.error("did not stop within %.1f s of the signal; forcing exit", deadline_s)
+    logging.shutdown()
+    os._exit(1)
+
+
+SetupFn = Callable[[ServiceContext], "Callable[[ServiceContext], int | None] | None"]
+
+
+def run(name: str, args: argparse.Namespace, setup: SetupFn | None = None, *,
+        version: str | None = None) -> int:
+    """Run a service until SIGINT/SIGTERM; return the exit code.
+
+    Parameters
+    ----------
+    name : str
+        Service name (liveliness key, error key, log lines).
+    args : argparse.Namespace
+        Parsed :func:`add_service_args` flags (plus the service's own).
+    setup : callable(ctx), optional
+        Declares the service's entities. It may return ``loop(ctx) -> int | None`` to run on
+        the main thread instead of idling; the loop should return once ``ctx.stopping``.
+    version : str, optional
+        Reported in liveliness (default: the package version).
+    """
+    from common.transport import TransportError, declare_alive, default_instance, open_session
+
+    log = configure_logging(args.log_level, name)
+    stop = threading.Event()
+    install_stop_handlers(stop, log)
+    version = version or package_version()
+    try:
+        keys = KeySpace(args.prefix)
+        config = config_from_args(args)
+        with open_session(config) as session:
+            ctx = ServiceContext(name, args.instance or default_instance(), version, session,
+                                 keys, args, log, stop)
+            try:
+                alive = declare_alive(session, name, ctx.instance, version, keys=keys)
+                ctx._closers.append(alive.close)
+                loop = setup(ctx) if setup is not None else None
+                log.info("%s %s ready as %s (pid %d)", name, version, ctx.instance, os.getpid())
+                if loop is not None:
+                    rc = loop(ctx)
+                else:
+                    rc = 0
+                    while not stop.wait(0.2):
+                        pass
+            finally:
+                ctx.close()
+    except (ValueError, TransportError) as exc:
+        log.error("%s", exc)
+        return 2
+    log.info("%s stopped", name)
+    return int(rc or 0)
+
+
+def service_main(name: str, setup: SetupFn | None, *, add_args: Callable | None = None,
+                 description: str | None = None, default_mode: str = DEFAULT_MODE,
+                 include_mode: bool = True, version: str | None = None):
+    """Build ``main(argv=None) -> int`` for a service (what ``nbv serve <name>`` calls)."""
+
+    def main(argv: list[str] | None = None) -> int:
+        parser = argparse.ArgumentParser(prog=f"nbv serve {name}", description=description)
+        add_service_args(parser, default_mode=default_mode, include_mode=include_mode)
+        if add_args is not None:
+            add_args(parser)
+        args = parser.parse_args(argv)
+        return run(name, args, setup, version=version)
+
+    main.__doc__ = f"Run the {name} service until SIGINT/SIGTERM; return the exit code."
+    return main

@@ -1,0 +1,123 @@
+"""Test helpers for real zenoh processes on loopback: free ports, child processes, polling.
+
+Children run ``python -m services.runtime.cli`` (the runtime's own entry point), so these
+tests do not depend on every other command module of ``nbv`` importing cleanly.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parent.parent
+ENTRY = "services.runtime.cli"
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def loopback(port: int) -> str:
+    return f"tcp/127.0.0.1:{port}"
+
+
+def child_env() -> dict:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO), env.get("PYTHONPATH")]))
+    env["PYTHONUNBUFFERED"] = "1"
+    env.pop("ZENOH_CONFIG", None)
+    return env
+
+
+def wait_until(predicate, timeout_s: float, interval_s: float = 0.05, what: str = "condition"):
+    """Poll ``predicate()`` until it returns a truthy value; ``AssertionError`` on timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        value = predicate()
+        if value:
+            return value
+        if time.monotonic() >= deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(interval_s)
+
+
+def pid_running(pid: int) -> bool:
+    """Whether ``pid`` is a live (non-zombie) process."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            state = f.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")
+
+
+class Proc:
+    """A child process whose stderr goes to a temporary file (read it on failure)."""
+
+    def __init__(self, args: list[str], stdout=subprocess.DEVNULL):
+        self.args = args
+        self._err = tempfile.TemporaryFile()
+        self.popen = subprocess.Popen([sys.executable, "-m", ENTRY, *args], cwd=REPO,
+                                      env=child_env(), stdin=subprocess.DEVNULL, stdout=stdout,
+                                      stderr=self._err)
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def stderr_text(self) -> str:
+        self._err.seek(0)
+        return self._err.read().decode("utf-8", errors="replace")
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int:
+        """Signal, wait, SIGKILL if still alive; return the exit code."""
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+            try:
+                return self.popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+        return self.popen.wait()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop(signal.SIGKILL if self.popen.poll() is None else signal.SIGTERM)
+        self._err.close()
+
+
+def start_router(endpoint: str) -> Proc:
+    """Start ``nbv router`` on ``endpoint`` and wait until its TCP port accepts connections."""
+    proc = Proc(["router", "--listen", endpoint, "--log-level", "WARNING"])
+    host, port = endpoint.split("/", 1)[1].rsplit(":", 1)
+
+    def accepting() -> bool:
+        if proc.popen.poll() is not None:
+            raise AssertionError(f"router exited early: {proc.stderr_text()}")
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.2):
+                return True
+        except OSError:
+            return False
+
+    wait_until(accepting, 20.0, what=f"the router on {endpoint}")
+    return proc
+
+
+def start_service(name: str, endpoint: str, *extra: str) -> Proc:
+    return Proc(["serve", name, "--connect", endpoint, *extra])
+
+
+def client_config(endpoint: str):
+    from common.zenoh_config import make_config
+    return make_config(mode="client", connect=[endpoint])

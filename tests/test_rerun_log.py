@@ -1,0 +1,213 @@
+"""Log one synthetic run of every message kind to an .rrd, read it back, check paths and values."""
+
+from __future__ import annotations
+
+import inspect
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from common import rerun_log as rl
+from common.geometry import direction_from_azel, sensor_pose_from_direction
+from common.messages import (
+    ErrorReport,
+    FusedCloud,
+    Grasp,
+    GraspSet,
+    Patches,
+    RegistrationReport,
+    RunResult,
+    Scan,
+    ViewDecision,
+)
+from common.viewsphere import make_view_sphere
+
+EXPECTED_PATHS = {
+    "/world", "/world/scans/view_0", "/world/scans/view_1", "/world/fused", "/world/patches",
+    "/world/grasps/candidates", "/world/grasps/best", "/world/view_sphere", "/world/sensor",
+    "/registration/mean_error_mm", "/registration/correspondences",
+    "/registration/pose_error_mm", "/timing/registration_ms", "/timing/grasp_ms",
+    "/grasp/best_quality", "/result/quality_after", "/log",
+}
+
+
+def make_scan(view_id: int, az: float, el: float) -> Scan:
+    d = direction_from_azel(az, el, degrees=True)
+    pts = np.array([[0.0, 0.0, -0.3], [0.01, 0.0, -0.3], [0.0, 0.02, -0.29]])
+    return Scan("r1", "block", view_id, az, el, pts, sensor_pose_from_direction(d), d,
+                stamp=1_700_000_000.0 + view_id)
+
+
+def grasp(q: float, x: float) -> Grasp:
+    return Grasp(np.array([x, -0.02, 0.01]), np.array([x, 0.02, 0.01]),
+                 np.array([0.0, -1.0, 0.0]), np.array([0.0, 1.0, 0.0]), width=0.04,
+                 q_friction=q, q_distance=q, quality=q, mu_min=0.1)
+
+
+@pytest.fixture(scope="module")
+def logged(tmp_path_factory):
+    """Log a two-view run; return (rrd path, {entity: [record batches]}, inputs)."""
+    from rerun.chunk import RrdReader
+
+    path = tmp_path_factory.mktemp("rrd") / "run.rrd"
+    rec = rl.open_recording(path, application_id="nbv-test", recording_id="unit-run")
+    sphere = make_view_sphere("report17")
+    scans = [make_scan(2, 0.0, 0.0), make_scan(17, 0.0, 90.0)]
+    T_registered = scans[1].T_world_sensor.copy()
+    T_registered[:3, 3] += [0.001, -0.002, 0.0005]
+    report = RegistrationReport(17, True, "converged", "A", 3, 3, 0.42, 1.0, T_registered,
+                                pose_error_mm=0.3, elapsed_s=0.012)
+    votes = np.zeros(len(sphere))
+    votes[sphere.index_of(9)] = 5.0
+    decision = ViewDecision("r1", 1, sphere.ids, votes, votes, seen=[2, 17], excluded=[1],
+                            chosen_id=9, chosen_azimuth_deg=180.0, chosen_elevation_deg=45.0,
+                            total_votes=5.0, reason="most votes")
+    fused = FusedCloud("r1", "block", [2, 17], np.vstack([s.points for s in scans]),
+                       np.repeat([scans[0].view_direction, scans[1].view_direction], 3, axis=0))
+    patches = Patches("r1", 2, np.array([[0.0, -0.02, 0.01], [0.0, 0.02, 0.01]]),
+                      np.array([[0.0, -1.0, 0.0], [0.0, 1.0, 0.0]]), np.array([40, 10]),
+                      np.array([1e-8, 2e-8]))
+    gset = GraspSet("r1", 2, 6, 2, 3, 3, 2, [grasp(0.4, 0.0), grasp(0.9, 0.01)], np.zeros(3))
+    result = RunResult("r1", "block", True, "quality 0.9 reached", [{"id": 2}, {"id": 17}],
+                       [0.4, 0.9], grasp(0.9, 0.01))
+
+    rl.log_scan(rec, scans[0], 0)
+    rl.log_scan(rec, scans[1], 1, T_world_sensor=T_registered)
+    rl.log_registration(rec, report, view_index=1)
+    rl.log_fused(rec, fused)
+    rl.log_patches(rec, patches)
+    rl.log_grasps(rec, gset)
+    rl.log_decision(rec, decision, sphere.directions)
+    rl.log_result(rec, result)
+    rl.log_timing(rec, "grasp", 0.25)
+    rl.log_error(rec, ErrorReport("fusion", "nbv/scan/r1/3", "Scan.points: expected finite values",
+                                  stamp=1_700_000_100.0))
+    rl.log_text(rec, "done", "warn")
+    rl.close_recording(rec)
+
+    batches: dict[str, list] = {}
+    for chunk in RrdReader(path).stream():
+        batches.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return path, batches, {"scans": scans, "T_registered": T_registered, "sphere": sphere}
+
+
+def column(batches, entity: str, name: str) -> list:
+    return [v for b in batches[entity] if name in b.schema.names
+            for v in b.column(name).to_pylist()]
+
+
+def test_every_entity_path_is_in_the_file(logged):
+    _, batches, _ = logged
+    missing = EXPECTED_PATHS - set(batches)
+    assert not missing, f"missing entity paths: {sorted(missing)}"
+
+
+def test_scans_carry_their_pose_and_sensor_frame_points(logged):
+    _, batches, inputs = logged
+    nominal = inputs["scans"][0].T_world_sensor
+    (t0,) = column(batches, "/world/scans/view_0", "Transform3D:translation")
+    np.testing.assert_allclose(t0[0], nominal[:3, 3], atol=1e-6)
+    (m0,) = column(batches, "/world/scans/view_0", "Transform3D:mat3x3")
+    # Rerun stores 3x3 matrices column-major.
+    np.testing.assert_allclose(np.reshape(m0[0], (3, 3)).T, nominal[:3, :3], atol=1e-6)
+    (t1,) = column(batches, "/world/scans/view_1", "Transform3D:translation")
+    np.testing.assert_allclose(t1[0], inputs["T_registered"][:3, 3], atol=1e-6)
+    (p1,) = column(batches, "/world/scans/view_1", "Points3D:positions")
+    np.testing.assert_allclose(p1, inputs["scans"][1].points, atol=1e-6)
+    assert column(batches, "/world/scans/view_1", "view") == [1]
+    c0 = column(batches, "/world/scans/view_0", "Points3D:colors")
+    c1 = column(batches, "/world/scans/view_1", "Points3D:colors")
+    assert c0 != c1  # coloured by view
+
+
+def test_values_of_the_other_kinds(logged):
+    _, batches, inputs = logged
+    assert column(batches, "/registration/mean_error_mm", "Scalars:scalars") == [[0.42]]
+    assert column(batches, "/timing/registration_ms", "Scalars:scalars")[0][0] == \
+        pytest.approx(12.0)
+    assert column(batches, "/timing/grasp_ms", "Scalars:scalars")[0][0] == pytest.approx(250.0)
+    assert len(column(batches, "/world/fused", "Points3D:positions")[0]) == 6
+    (vectors,) = column(batches, "/world/patches", "Arrows3D:vectors")
+    np.testing.assert_allclose(vectors, [[0.0, -0.01, 0.0], [0.0, 0.01, 0.0]], atol=1e-7)
+    assert len(column(batches, "/world/grasps/candidates", "LineStrips3D:strips")[0]) == 2
+    assert column(batches, "/grasp/best_quality", "Scalars:scalars")[0][0] == pytest.approx(0.9)
+    (strip,) = column(batches, "/world/grasps/best", "LineStrips3D:strips")[0]
+    np.testing.assert_allclose(strip[1:3], [[0.01, -0.02, 0.01], [0.01, 0.02, 0.01]], atol=1e-7)
+    assert len(column(batches, "/world/view_sphere", "Points3D:positions")[0]) == 17
+    assert column(batches, "/result/quality_after", "view") == [0, 1]
+
+
+def test_chosen_view_puts_the_sensor_on_the_sphere_looking_at_the_object(logged):
+    _, batches, _ = logged
+    d = direction_from_azel(180.0, 45.0, degrees=True)
+    (t,) = column(batches, "/world/sensor", "Transform3D:translation")
+    np.testing.assert_allclose(t[0], 0.3 * d, atol=1e-6)
+    (m,) = column(batches, "/world/sensor", "Transform3D:mat3x3")
+    np.testing.assert_allclose(np.reshape(m[0], (3, 3)).T[:, 2], d, atol=1e-6)  # +z = d
+    (v,) = column(batches, "/world/sensor", "Arrows3D:vectors")
+    assert v[0][2] < 0  # the arrow points down the sensor's -z, towards the object
+
+
+def test_text_log_has_every_decision(logged):
+    _, batches, _ = logged
+    texts = [t[0] for t in column(batches, "/log", "TextLog:text")]
+    levels = [lv[0] for lv in column(batches, "/log", "TextLog:level")]
+    assert any(t.startswith("view 17: registration accepted") for t in texts)
+    assert any("step 1: next view cell 9 (az 180.0 deg, el 45.0 deg) with 5 of 5" in t
+               for t in texts)
+    assert any("found a grasp after 2 views" in t for t in texts)
+    assert "fusion on nbv/scan/r1/3: Scan.points: expected finite values" in texts
+    assert levels.count("ERROR") == 1 and "WARN" in levels and len(texts) == 5
+
+
+def test_rerun_cli_verifies_the_file(logged):
+    path, _, _ = logged
+    rerun = Path(__import__("sys").executable).with_name("rerun")
+    if not rerun.exists():
+        pytest.skip(f"no rerun CLI next to the interpreter at {rerun}")
+    done = subprocess.run([str(rerun), "rrd", "verify", str(path)], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "verified without error" in done.stderr + done.stdout
+
+
+def test_default_path_is_under_runs_by_recording_id(tmp_path):
+    rec = rl.open_recording(recording_id="abc", run_dir=tmp_path)
+    rl.log_text(rec, "hello")
+    rl.close_recording(rec)
+    assert (tmp_path / "abc" / "recording.rrd").stat().st_size > 0
+
+
+def test_log_decision_checks_direction_shape(tmp_path):
+    rec = rl.open_recording(tmp_path / "x.rrd")
+    decision = ViewDecision("r", 0, np.arange(3), np.zeros(3), np.zeros(3))
+    with pytest.raises(ValueError, match=r"expected shape \(3, 3\) for 3 cells, got \(2, 3\)"):
+        rl.log_decision(rec, decision, np.zeros((2, 3)))
+    rl.close_recording(rec)
+
+
+def test_null_recorder_mirrors_the_recorder():
+    def api(cls):
+        return {n: inspect.signature(f) for n, f in vars(cls).items()
+                if callable(f) and not n.startswith("_")}
+    assert api(rl.NullRecorder) == api(rl.Recorder)
+    null = rl.NullRecorder()
+    assert null.log_scan(None, 0) is None and null.close() is None
+
+
+def test_recorder_writes_through(tmp_path):
+    from rerun.chunk import RrdReader
+
+    rec = rl.Recorder(rl.open_recording(tmp_path / "r.rrd"))
+    rec.log_scan(make_scan(2, 0.0, 0.0), 0)
+    rec.log_timing("fusion", 0.01)
+    rec.close()
+    paths = {c.entity_path for c in RrdReader(tmp_path / "r.rrd").stream()}
+    assert {"/world/scans/view_0", "/timing/fusion_ms"} <= paths
+
+
+def test_blueprint_is_built_in_code():
+    import rerun.blueprint as rrb
+    assert isinstance(rl.generate_blueprint(), rrb.Blueprint)
