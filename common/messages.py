@@ -14,6 +14,7 @@ import numpy as np
 from common.codec import array_field, register
 
 __all__ = [
+    "RunRequest",
     "ScanRequest",
     "Scan",
     "RegistrationReport",
@@ -25,6 +26,23 @@ __all__ = [
     "RunResult",
     "ErrorReport",
 ]
+
+
+@register
+class RunRequest:
+    """Anyone -> planner: search for a grasp on the object in front of the scanner."""
+
+    run_id: str
+    object: str = ""
+    strategy: str = "seed"
+    initial_view_id: int = -1
+    initial_azimuth_deg: float = 0.0
+    initial_elevation_deg: float = 45.0
+    seed: int = 0
+    quality_threshold: float = 0.75
+    max_views: int = 12
+    earlier_grasps: str = "rescore"
+    vote_margin: float = 0.05
 
 
 @register
@@ -167,6 +185,8 @@ class ViewDecision:
     chosen_elevation_deg: float | None = None
     total_votes: float = 0.0
     reason: str = ""
+    cell_directions: np.ndarray | None = array_field("float64", (None, 3), optional=True)
+    stamp: float = 0.0
 
 
 @register

@@ -29,6 +29,7 @@ def _report():
 def examples():
     pts = np.random.default_rng(0).normal(size=(50, 3))
     return [
+        m.RunRequest(run_id="r", object="block", initial_view_id=1),
         m.ScanRequest(run_id="r", object="block", view_id=1, azimuth_deg=0.0, elevation_deg=45.0),
         m.Scan(run_id="r", object="block", view_id=1, azimuth_deg=0.0, elevation_deg=45.0,
                points=pts, T_world_sensor=np.eye(4), view_direction=np.array([0, 0, 1.0]),
@@ -44,7 +45,8 @@ def examples():
                    centroid=np.zeros(3)),
         m.ViewDecision(run_id="r", step=1, cell_ids=np.arange(17), votes=np.ones(17),
                        scores=np.ones(17) / 2, seen=[1], excluded=[2], chosen_id=9,
-                       chosen_azimuth_deg=180.0, chosen_elevation_deg=45.0, total_votes=8.5),
+                       chosen_azimuth_deg=180.0, chosen_elevation_deg=45.0, total_votes=8.5,
+                       cell_directions=np.eye(3)[[0] * 17]),
         m.RunResult(run_id="r", object="block", success=True, reason="good grasp",
                     views=[{"azimuth_deg": 0.0, "elevation_deg": 45.0}], quality_after=[0.0, 0.9],
                     grasp=_grasp()),
@@ -75,16 +77,16 @@ def test_round_trip(msg):
 
 
 def _scan_wire():
-    return _to_wire(examples()[1])
+    return _to_wire(examples()[2])
 
 
 def test_wrong_expected_type():
     with pytest.raises(DecodeError, match="expected a Scan message, got ScanRequest"):
-        decode(encode(examples()[0]), expected=m.Scan)
+        decode(encode(examples()[1]), expected=m.Scan)
 
 
 def test_truncated():
-    data = encode(examples()[1])
+    data = encode(examples()[2])
     for cut in (1, 10, len(data) // 2, len(data) - 1):
         with pytest.raises(DecodeError, match="msgpack"):
             decode(data[:cut])
@@ -112,7 +114,7 @@ def test_nan_rejected_on_decode_and_encode():
     w["f"]["points"]["b"] = arr.tobytes()
     with pytest.raises(DecodeError, match="Scan.points: expected finite values, got 1 NaN/Inf"):
         decode(msgpack.packb(w))
-    bad = dataclasses.replace(examples()[1], points=arr.reshape(-1, 3))
+    bad = dataclasses.replace(examples()[2], points=arr.reshape(-1, 3))
     with pytest.raises(DecodeError, match="finite"):
         encode(bad)
 
@@ -189,7 +191,7 @@ def test_scan_round_trip_property(n, seed, az, el):
 @given(st.data())
 def test_mutated_valid_message_rejected_or_valid(data):
     """Flip bytes of a valid message: decoding either fails clearly or yields a valid message."""
-    raw = bytearray(encode(examples()[3]))
+    raw = bytearray(encode(examples()[4]))
     for _ in range(data.draw(st.integers(1, 5))):
         i = data.draw(st.integers(0, len(raw) - 1))
         raw[i] = data.draw(st.integers(0, 255))
@@ -202,6 +204,6 @@ def test_mutated_valid_message_rejected_or_valid(data):
 
 def test_nested_message_validated_on_encode():
     g = dataclasses.replace(_grasp(), p1=np.array([np.nan, 0, 0]))
-    gs = dataclasses.replace(examples()[6], grasps=[g])
+    gs = dataclasses.replace(examples()[7], grasps=[g])
     with pytest.raises(DecodeError, match="Grasp.p1: expected finite"):
         encode(gs)

@@ -209,7 +209,8 @@ class Planner:
             else float(self.sphere.azimuth_deg[result.chosen]),
             chosen_elevation_deg=None if result.chosen is None
             else float(self.sphere.elevation_deg[result.chosen]),
-            total_votes=float(result.total), reason=result.reason, stamp=m.now())
+            total_votes=float(result.total), reason=result.reason,
+            cell_directions=self.sphere.directions, stamp=m.now())
         record["votes_chosen"] = (None if result.chosen is None
                                   else float(result.scores[result.chosen]))
         record["votes_total"] = float(result.total)
