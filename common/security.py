@@ -3,8 +3,9 @@
 Three pieces, each a function that returns plain data:
 
 * :func:`make_test_pki` writes a throw-away certificate authority and one key + certificate
-  per identity (``CN = <name>``, ``subjectAltName = IP:127.0.0.1, DNS:localhost``) with the
-  ``openssl`` command line. Layout: ``ca.pem ca.key <name>.pem <name>.key`` in one folder.
+  per identity (``CN = <name>``, ``subjectAltName = IP:127.0.0.1, DNS:localhost`` unless other
+  hosts are given) with the ``openssl`` command line. Layout, in one folder: ``ca.pem ca.key
+  <name>.pem <name>.key``.
 * :func:`tls_config` gives the ``transport/link/tls/...`` entries of a router (listens with
   its certificate, demands one from every client) or a client (presents its own).
 * :func:`acl_config` gives the router's ``access_control`` block: default deny; every
@@ -19,6 +20,7 @@ Entries are ``{"json5/path": value}`` dicts; :func:`apply` inserts them into a
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import re
@@ -32,7 +34,8 @@ from pathlib import Path
 from common.keys import DEFAULT_PREFIX, KeySpace
 
 __all__ = ["DEFAULT_NAMES", "SERVICE_WRITES", "ROLES", "make_test_pki", "identity_paths",
-           "tls_config", "acl_config", "apply", "as_overrides", "nested", "write_config"]
+           "check_tls_endpoint", "tls_config", "acl_config", "apply", "as_overrides", "nested",
+           "write_config"]
 
 DEFAULT_NAMES = ("router", "planner", "scanner", "fusion", "grasp", "recorder", "intruder")
 ROLES = ("router", "client")
@@ -62,12 +65,28 @@ def _openssl(*args: str) -> None:
 
 
 def _serial() -> str:
-    # Positive 63-bit serials: webpki refuses zero and negative ones.
+    # RFC 5280 wants positive serials, unique per CA: random 63-bit, odd so never zero.
     return "0x" + format(secrets.randbits(63) | 1, "x")
 
 
+def _subject_alt_names(hosts: Iterable[str]) -> str:
+    out = []
+    for host in dict.fromkeys(hosts):
+        try:
+            out.append(f"IP:{ipaddress.ip_address(host)}")
+        except ValueError:
+            if not isinstance(host, str) or not re.fullmatch(r"[A-Za-z0-9*][A-Za-z0-9.\-]*", host):
+                raise ValueError(f"certificate host: expected an IP address or DNS name, "
+                                 f"got {host!r}") from None
+            out.append(f"DNS:{host}")
+    if not out:
+        raise ValueError("certificate hosts: expected at least one IP address or DNS name")
+    return ", ".join(out)
+
+
 def make_test_pki(out_dir, names: Iterable[str] = DEFAULT_NAMES, days: int = 2, *,
-                  ca_name: str = "nbv-test-ca") -> dict:
+                  ca_name: str = "nbv-test-ca",
+                  hosts: Iterable[str] = ("127.0.0.1", "localhost")) -> dict:
     """Write a test CA and one EC P-256 key + CA-signed certificate per name.
 
     Parameters
@@ -80,14 +99,20 @@ def make_test_pki(out_dir, names: Iterable[str] = DEFAULT_NAMES, days: int = 2, 
         Validity of every certificate, days from now (short: this is a test PKI).
     ca_name : str
         Common name of the CA (a second, rogue CA needs another name only for clarity).
+    hosts : iterable of str
+        The certificates' ``subjectAltName``: where the router may be reached (a client with
+        ``verify_name_on_connect`` checks the host it dialled against this list).
 
     Returns
     -------
     dict
-        ``{"dir", "days", "ca": {"certificate", "private_key"},
+        ``{"dir", "days", "subject_alt_name", "ca": {"certificate", "private_key"},
         "identities": {name: {"common_name", "certificate", "private_key"}}}``, absolute paths.
     """
     names = [_check_name(n) for n in dict.fromkeys(names)]
+    san = _subject_alt_names(hosts)
+    if not isinstance(ca_name, str) or not _NAME.fullmatch(ca_name):
+        raise ValueError(f"CA name: expected letters, digits and '_.-', got {ca_name!r}")
     if not names:
         raise ValueError("make_test_pki: expected at least one identity name, got none")
     if isinstance(days, bool) or not isinstance(days, int) or days < 1:
@@ -109,7 +134,7 @@ def make_test_pki(out_dir, names: Iterable[str] = DEFAULT_NAMES, days: int = 2, 
         ext.write_text("basicConstraints = critical, CA:FALSE\n"
                        "keyUsage = critical, digitalSignature\n"
                        "extendedKeyUsage = serverAuth, clientAuth\n"
-                       "subjectAltName = IP:127.0.0.1, DNS:localhost\n"
+                       f"subjectAltName = {san}\n"
                        "subjectKeyIdentifier = hash\nauthorityKeyIdentifier = keyid\n")
         identities = {}
         for name in names:
@@ -123,7 +148,7 @@ def make_test_pki(out_dir, names: Iterable[str] = DEFAULT_NAMES, days: int = 2, 
             identities[name] = {"common_name": name, "certificate": str(pem),
                                 "private_key": str(key)}
     ca_key.chmod(0o600)
-    return {"dir": str(out), "days": days,
+    return {"dir": str(out), "days": days, "subject_alt_name": san,
             "ca": {"certificate": str(ca_pem), "private_key": str(ca_key)},
             "identities": identities}
 
@@ -141,8 +166,18 @@ def identity_paths(pki_dir, name: str) -> dict:
 
 
 # -- TLS ------------------------------------------------------------------------------------
+def check_tls_endpoint(endpoint) -> str:
+    """Return ``endpoint`` if it is ``tls/HOST:PORT``, else ``ValueError``."""
+    host, sep, port = str(endpoint).removeprefix("tls/").rpartition(":")
+    if not (isinstance(endpoint, str) and endpoint.startswith("tls/") and sep and host
+            and port.isdigit()):
+        raise ValueError(f"TLS endpoint: expected tls/HOST:PORT, got {endpoint!r}")
+    return endpoint
+
+
 def tls_config(role: str, pki_dir, name: str, *, endpoint: str | None = None,
-               verify_name: bool = True, tls_only: bool = True) -> dict:
+               verify_name: bool = True, tls_only: bool = True,
+               close_on_expiry: bool = True) -> dict:
     """Zenoh config entries for mutual TLS.
 
     Parameters
@@ -161,18 +196,21 @@ def tls_config(role: str, pki_dir, name: str, *, endpoint: str | None = None,
         Clients check that the router's certificate names the host they dialled.
     tls_only : bool
         Restrict the session to the ``tls`` link protocol, so it can never fall back to an
-        unauthenticated ``tcp`` link.
+        unauthenticated ``tcp`` link (a router then refuses ``tcp/...`` listen endpoints).
+    close_on_expiry : bool
+        Close a link when either side's certificate expires, instead of keeping it open.
     """
     if role not in ROLES:
         raise ValueError(f"TLS role: expected one of {ROLES}, got {role!r}")
-    if endpoint is not None and not (isinstance(endpoint, str) and endpoint.startswith("tls/")):
-        raise ValueError(f"TLS endpoint: expected tls/HOST:PORT, got {endpoint!r}")
+    if endpoint is not None:
+        check_tls_endpoint(endpoint)
     p = identity_paths(pki_dir, name)
     entries = {f"{_TLS}/root_ca_certificate": p["ca"],
                f"{_TLS}/enable_mtls": True,
                f"{_TLS}/connect_certificate": p["certificate"],
                f"{_TLS}/connect_private_key": p["private_key"],
-               f"{_TLS}/verify_name_on_connect": bool(verify_name)}
+               f"{_TLS}/verify_name_on_connect": bool(verify_name),
+               f"{_TLS}/close_link_on_expiration": bool(close_on_expiry)}
     if role == "router":
         entries[f"{_TLS}/listen_certificate"] = p["certificate"]
         entries[f"{_TLS}/listen_private_key"] = p["private_key"]

@@ -21,6 +21,7 @@ COMMAND_MODULES = (
     "services.planner.cli",
     "services.bench",
     "services.runtime.cli",
+    "services.runtime.certs",
 )
 
 
@@ -51,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
         rc = args.func(args)
     except KeyboardInterrupt:
         return 130
-    except (ValueError, FileNotFoundError, KeyError) as exc:
+    except (ValueError, FileNotFoundError, KeyError, RuntimeError) as exc:
         print(f"nbv {args.command}: error: {exc}", file=sys.stderr)
         return 2
     return int(rc or 0)
