@@ -1,0 +1,494 @@
+"""Two-finger grasps between grasping patches: force closure and quality (report chapter 5).
+
+A grasp joins two patch centres ``p1, p2`` (the grasp axis) and is
+
+* possible when the axis length ``width`` is within the gripper span;
+* force-closure when the axis lies inside both friction cones, half-angle
+  ``alpha = atan(mu)``: with ``theta_i`` the angle between the axis (from
+  contact ``i`` towards the other contact) and the inward normal ``-n_i``,
+  force closure holds iff ``theta_1 < alpha`` and ``theta_2 < alpha``;
+* rated by ``Q = (Qf + Qd) / 2`` and good enough at ``Q >= 0.75`` (section 5.5).
+
+Pairs are pruned without losing a force-closure pair (see :func:`evaluate_grasps`)
+and the survivors are tested in dense vectorised blocks.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from common.geometry import as_points
+from common.messages import Grasp
+
+__all__ = ["GraspParams", "GraspEvaluation", "evaluate_grasps", "best_grasp", "to_messages"]
+
+#: An axis shorter than this (metres) has no direction: such pairs are never grasps.
+MIN_AXIS_M = 1e-9
+#: Number of normal-direction cells used to group patches before pairing.
+_NORMAL_CELLS = 48
+#: Spatial cell side of the pairing tiles, as a fraction of the gripper span.
+_CELL_OF_SPAN = 0.35
+#: Tile rows per vectorised step of the tile-pair culling.
+_TILE_ROWS = 256
+
+
+@dataclass(frozen=True)
+class GraspParams:
+    """Gripper and friction model.
+
+    Attributes
+    ----------
+    mu : float
+        Friction coefficient between finger and object. The report only calls it
+        "fairly high"; 0.5 (rubber-padded fingers on wood or stone) gives a
+        friction cone half-angle ``atan(0.5) = 26.6 deg``.
+    min_width_m, max_width_m : float
+        Allowed grasp axis length, metres. The report's gripper is unnamed;
+        0-140 mm is a common parallel gripper's stroke (e.g. Robotiq 2F-140).
+    quality_threshold : float
+        Quality at which a grasp is good enough (report section 5.5: 0.75).
+    batch_size : int
+        Pair tests per vectorised block (bounds memory: ~10 float64 temporaries each).
+    max_grasps : int or None
+        Keep only this many best grasps in the ranked arrays (``None``: all).
+        The counts ``force_closure`` and ``n_good`` always cover every grasp.
+        Consumers publish the top ten; ranking and storing every one of the
+        ~10^6 force-closure pairs of a large box would cost more than finding them.
+    """
+
+    mu: float = 0.5
+    min_width_m: float = 0.0
+    max_width_m: float = 0.140
+    quality_threshold: float = 0.75
+    batch_size: int = 1 << 18
+    max_grasps: int | None = 1000
+
+    def __post_init__(self):
+        if not (math.isfinite(self.mu) and self.mu > 0):
+            raise ValueError(f"GraspParams.mu: expected a finite value > 0, got {self.mu!r}")
+        if not (0 <= self.min_width_m < self.max_width_m and math.isfinite(self.max_width_m)):
+            raise ValueError(f"GraspParams: expected 0 <= min_width_m < max_width_m < inf, got "
+                             f"{self.min_width_m!r} and {self.max_width_m!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"GraspParams.batch_size: expected >= 1, got {self.batch_size!r}")
+        if self.max_grasps is not None and self.max_grasps < 0:
+            raise ValueError(f"GraspParams.max_grasps: expected None or >= 0, "
+                             f"got {self.max_grasps!r}")
+
+    @property
+    def alpha(self) -> float:
+        """Friction cone half-angle ``atan(mu)``, radians."""
+        return math.atan(self.mu)
+
+
+@dataclass(frozen=True, eq=False)
+class GraspEvaluation:
+    """Force-closure grasps of one cloud, best first.
+
+    Ranked arrays (length ``len(self)``: all ``force_closure`` grasps, or the
+    best ``params.max_grasps`` of them; one row per unordered patch pair,
+    ``i < j``; sorted by ``quality`` descending, ties by ``i`` then ``j``):
+
+    i, j : (g,) int64
+        Patch indices of the two contacts.
+    width : (g,) float64
+        Grasp axis length ``|p2 - p1|``, metres.
+    q_friction : (g,) float64
+        Independence from friction ``Qf`` in (0, 1]; higher is better.
+    q_distance : (g,) float64
+        Centre-of-mass quality ``Qd = (m - d) / m``, in [0, 1] for patches of
+        this cloud; higher is better.
+    quality : (g,) float64
+        ``(Qf + Qd) / 2``; higher is better.
+    mu_min : (g,) float64
+        ``tan(max(theta1, theta2))``: the smallest friction coefficient at which
+        the grasp is force-closure (the friction metric of Dex-Net / GraspNet);
+        lower is better, always ``< mu``.
+
+    ``p1, p2, n1, n2`` are the matching patch centres and normals.
+
+    Attributes
+    ----------
+    centres, normals : (k, 3) float64
+        The patches the indices refer to (normals as given, normalised).
+    grasps_considered : int
+        ``k^2 - k``: the ordered pairs the report counts (its Table B.1).
+    pairs_scored : int
+        Unordered pairs actually tested after pruning.
+    force_closure : int
+        Unordered force-closure pairs within the span (the report's Table B.2
+        counts ordered pairs: twice this).
+    n_good : int
+        Force-closure grasps with ``quality >= quality_threshold``.
+    centroid : (3,) float64
+        Mean of all cloud points, metres: the estimated centre of mass.
+    m : float
+        Largest distance from a cloud point to ``centroid``, metres.
+    params : GraspParams
+    """
+
+    i: np.ndarray
+    j: np.ndarray
+    width: np.ndarray
+    q_friction: np.ndarray
+    q_distance: np.ndarray
+    quality: np.ndarray
+    mu_min: np.ndarray
+    centres: np.ndarray
+    normals: np.ndarray
+    grasps_considered: int
+    pairs_scored: int
+    force_closure: int
+    n_good: int
+    centroid: np.ndarray
+    m: float
+    params: GraspParams = field(default_factory=GraspParams)
+
+    def __len__(self) -> int:
+        return int(self.i.shape[0])
+
+    @property
+    def p1(self) -> np.ndarray:
+        """``(g, 3)`` first contact (centre of patch ``i``), metres."""
+        return self.centres[self.i]
+
+    @property
+    def p2(self) -> np.ndarray:
+        """``(g, 3)`` second contact (centre of patch ``j``), metres."""
+        return self.centres[self.j]
+
+    @property
+    def n1(self) -> np.ndarray:
+        """``(g, 3)`` outward unit normal at ``p1``."""
+        return self.normals[self.i]
+
+    @property
+    def n2(self) -> np.ndarray:
+        """``(g, 3)`` outward unit normal at ``p2``."""
+        return self.normals[self.j]
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    """``(n, 3)`` near-uniform unit vectors (golden-angle spiral)."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(np.maximum(0.0, 1.0 - z * z))
+    phi = k * math.pi * (3.0 - math.sqrt(5.0))
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _tiles(C: np.ndarray, N: np.ndarray, cell_m: float):
+    """Group patches by (normal cell, spatial cell); bounding cone and sphere per group.
+
+    The bounds are measured on the members, so culling with them is exact
+    whatever the cell layout.
+
+    Returns
+    -------
+    order : (k,) int64
+        Patch indices sorted by tile; tile ``t`` is ``order[start[t]:start[t + 1]]``.
+    start : (T + 1,) int64
+    axis : (T, 3) float64
+        Unit mean normal of each tile.
+    cone : (T,) float64
+        Largest angle between a member normal and ``axis``, radians.
+    centre : (T, 3) float64
+        Mean member centre, metres.
+    radius : (T,) float64
+        Largest distance of a member centre from ``centre``, metres.
+    """
+    cells = _fibonacci_sphere(_NORMAL_CELLS)
+    normal_cell = np.argmax(N @ cells.T, axis=1)
+    grid = np.floor((C - C.min(axis=0)) / cell_m).astype(np.int64)
+    dims = grid.max(axis=0) + 1
+    key = ((normal_cell * dims[0] + grid[:, 0]) * dims[1] + grid[:, 1]) * dims[2] + grid[:, 2]
+    _, tile = np.unique(key, return_inverse=True)
+    order = np.argsort(tile, kind="stable")
+    sizes = np.bincount(tile)
+    start = np.concatenate([[0], np.cumsum(sizes)])
+    axis = np.zeros((sizes.size, 3))
+    np.add.at(axis, tile, N)
+    norm = np.linalg.norm(axis, axis=1, keepdims=True)
+    # Opposite normals in one cell cannot happen (cells are far smaller than a
+    # hemisphere); the cell's own direction is only a guard against a zero sum.
+    axis = np.where(norm > 1e-9, axis / np.maximum(norm, 1e-300),
+                    cells[normal_cell[order[start[:-1]]]])
+    cone = np.zeros(sizes.size)
+    np.maximum.at(cone, tile, np.arccos(np.clip(np.einsum("ij,ij->i", N, axis[tile]), -1, 1)))
+    centre = np.zeros((sizes.size, 3))
+    np.add.at(centre, tile, C)
+    centre /= sizes[:, None]
+    radius = np.zeros(sizes.size)
+    np.maximum.at(radius, tile, np.linalg.norm(C - centre[tile], axis=1))
+    return order, start, axis, cone, centre, radius
+
+
+def _tile_pairs(axis, cone, centre, radius, params: GraspParams) -> np.ndarray:
+    """``(T, T)`` bool, upper triangle: tile pairs that may hold a force-closure pair.
+
+    Every test is a lower bound over all member pairs (triangle inequality on
+    angles and distances), so a skipped tile pair holds no grasp:
+
+    * normals: ``angle(n1, -n2) < 2 alpha`` is needed (the axis is within
+      ``alpha`` of both ``-n1`` and ``n2``);
+    * span: bounding spheres closer than ``max_width_m`` (and not too close for
+      ``min_width_m``);
+    * cones: seen from one sphere the other must lie within ``alpha`` (plus
+      the cone and the spheres' angular size) of the inward normal.
+    """
+    alpha, wmax = params.alpha, params.max_width_m
+    wmin = max(params.min_width_m, MIN_AXIS_M)
+    eps = 1e-9
+    n_tiles = axis.shape[0]
+    ok = np.zeros((n_tiles, n_tiles), dtype=bool)
+    for lo in range(0, n_tiles, _TILE_ROWS):   # row chunks bound the (rows, T, 3) temporaries
+        a = slice(lo, min(lo + _TILE_ROWS, n_tiles))
+        gap = np.arccos(np.clip(-(axis[a] @ axis.T), -1.0, 1.0))
+        good = gap < 2.0 * alpha + cone[a, None] + cone[None, :] + eps
+        offset = centre[None, :, :] - centre[a, None, :]            # [a, b] = s_b - s_a
+        apart = np.linalg.norm(offset, axis=2)
+        reach = radius[a, None] + radius[None, :]
+        good &= (apart - reach <= wmax + eps) & (apart + reach >= wmin - eps)
+        far = apart > reach
+        spread = np.arcsin(np.clip(reach / np.where(far, apart, 1.0), 0.0, 1.0))
+        direction = offset / np.where(far, apart, 1.0)[:, :, None]
+        # theta1 >= angle(s_b - s_a, -axis_a) - spread - cone_a; likewise theta2 at b
+        into_a = np.arccos(np.clip(-np.einsum("abk,ak->ab", direction, axis[a]), -1.0, 1.0))
+        into_b = np.arccos(np.clip(np.einsum("abk,bk->ab", direction, axis), -1.0, 1.0))
+        good &= ~far | ((into_a - spread - cone[a, None] < alpha + eps)
+                        & (into_b - spread - cone[None, :] < alpha + eps))
+        ok[a] = good
+    return np.triu(ok)
+
+
+def _force_closure_pairs(C, N, params: GraspParams):
+    """Every force-closure pair within the span, with its axis geometry.
+
+    ``C`` must be centred on the cloud centroid (the products below then carry
+    no cancellation at object scale, and the centroid is the origin).
+
+    Two exact filters, then dense block tests:
+
+    1. Force closure needs ``n1 . n2 < -cos(2 alpha)`` (the axis is within
+       ``alpha`` of both ``-n1`` and ``n2``, so these are within ``2 alpha``).
+       A pair of tiles whose bounding cones (axis, half-angle) cannot hold
+       such normals is skipped, as is one whose bounding spheres are farther
+       apart than the gripper span (or too close for ``min_width_m``).
+    2. Inside a surviving tile pair every patch pair is tested at once with
+       three matrix products: ``|p2 - p1|^2``, ``-n1 . (p2 - p1)`` and
+       ``n2 . (p2 - p1)`` for the whole block.
+
+    Returns
+    -------
+    pairs : (2, f) int64
+        Patch indices ``i`` (row 0) and ``j`` (row 1), ``i < j``.
+    geometry : (4, f) float64
+        Rows: axis length (metres), cosines of ``theta1`` and ``theta2``,
+        distance of the axis line from the origin (report eq. 5.2, via
+        ``|p1 x p2| / |p2 - p1|``, metres).
+    scored : int
+        Unordered pairs tested in blocks.
+    """
+    alpha, wmax = params.alpha, params.max_width_m
+    wmin = max(params.min_width_m, MIN_AXIS_M)
+    order, start, axis, cone, centre, radius = _tiles(C, N, wmax * _CELL_OF_SPAN)
+    ok = _tile_pairs(axis, cone, centre, radius, params)
+    n_tiles = axis.shape[0]
+    cos_a = math.cos(alpha)
+    sq = np.einsum("ij,ij->i", C, C)
+    nc = np.einsum("ij,ij->i", N, C)
+
+    def block(A, B, diagonal: int | None = None):
+        """Test ``A x B``; ``diagonal = s`` when ``B`` is ``A[s:]``: keep only pairs above it."""
+        dot = C[A] @ C[B].T
+        w = dot * -2.0
+        w += sq[A][:, None]
+        w += sq[B][None, :]                       # |p2 - p1|^2
+        keep = w <= wmax * wmax
+        keep &= w >= wmin * wmin
+        if diagonal is not None:
+            keep &= np.arange(A.size)[:, None] < np.arange(diagonal, diagonal + B.size)[None, :]
+        np.sqrt(np.maximum(w, 0.0, out=w), out=w)
+        lim = w * cos_a
+        e1 = N[A] @ C[B].T
+        np.subtract(nc[A][:, None], e1, out=e1)   # -n1 . (p2 - p1) = |p2 - p1| cos(theta1)
+        keep &= e1 > lim
+        e2 = C[A] @ N[B].T
+        np.subtract(nc[B][None, :], e2, out=e2)   # n2 . (p2 - p1) = |p2 - p1| cos(theta2)
+        keep &= e2 > lim
+        flat = np.flatnonzero(keep)
+        r, c = np.divmod(flat, keep.shape[1])
+        rows = np.empty((4, flat.size))
+        rows[0] = w.ravel()[flat]
+        rows[1] = e1.ravel()[flat] / rows[0]
+        rows[2] = e2.ravel()[flat] / rows[0]
+        # |p1 x p2|^2 = |p1|^2 |p2|^2 - (p1 . p2)^2 (Lagrange), over |p2 - p1|: eq. 5.2
+        dot = dot.ravel()[flat]
+        rows[3] = np.sqrt(np.maximum(sq[A][r] * sq[B][c] - dot * dot, 0.0)) / rows[0]
+        return np.stack([A[r], B[c]]), rows
+
+    found, scored = [], 0
+    for t in range(n_tiles):
+        partners = np.flatnonzero(ok[t])
+        if partners.size == 0:
+            continue
+        A = order[start[t]:start[t + 1]]
+        step = max(1, params.batch_size // A.size)
+        if partners[0] == t:   # pairs inside one tile: only when the cones are very wide
+            for s in range(0, A.size, step):
+                found.append(block(A, A[s:s + step], diagonal=s))
+            scored += A.size * (A.size - 1) // 2
+            partners = partners[1:]
+        if partners.size == 0:
+            continue
+        B = np.concatenate([order[start[p]:start[p + 1]] for p in partners])
+        for s in range(0, B.size, step):
+            found.append(block(A, B[s:s + step]))
+            scored += A.size * min(step, B.size - s)
+    if not found:
+        return np.zeros((2, 0), np.int64), np.zeros((4, 0)), 0
+    pairs = np.concatenate([f[0] for f in found], axis=1)
+    geometry = np.concatenate([f[1] for f in found], axis=1)
+    # Tiles pair patches in no index order; every output is symmetric in the two
+    # contacts, so ordering the indices (i < j) is all a swap needs.
+    pairs = np.stack([pairs.min(axis=0), pairs.max(axis=0)])
+    return pairs, geometry, scored
+
+
+def _qualities(geometry: np.ndarray, m: float, alpha: float) -> np.ndarray:
+    """``(5, f)`` rows ``width, Qf, Qd, Q, mu_min`` of force-closure pairs."""
+    table = np.empty((5, geometry.shape[1]))
+    theta1 = np.arccos(np.minimum(geometry[1], 1.0))
+    theta2 = np.arccos(np.minimum(geometry[2], 1.0))
+    table[0] = geometry[0]
+    table[1] = ((alpha - theta1) + (alpha - theta2)) / (2.0 * alpha)
+    table[2] = (m - geometry[3]) / m
+    table[3] = 0.5 * (table[1] + table[2])
+    table[4] = np.tan(np.maximum(theta1, theta2))
+    return table
+
+
+def _rank(quality, i, j, keep: int | None):
+    """Row order: quality descending, ties by ``i`` then ``j``; at most ``keep`` rows."""
+    neg = -quality
+    if keep is not None and keep < quality.shape[0]:
+        if keep == 0:
+            return np.zeros(0, dtype=np.int64)
+        # Partial selection first: sorting only the kept rows is what makes a cap cheap.
+        kth = np.partition(neg, keep - 1)[keep - 1]
+        above = np.flatnonzero(neg < kth)
+        level = np.flatnonzero(neg == kth)
+        level = level[np.lexsort((j[level], i[level]))][:keep - above.size]
+        rows = np.concatenate([above, level])
+    else:
+        rows = np.arange(quality.shape[0])
+    order = rows[np.argsort(neg[rows])]
+    q = neg[order]
+    same = q[1:] == q[:-1]
+    tied = np.zeros(order.size, dtype=bool)
+    tied[1:] |= same
+    tied[:-1] |= same
+    if tied.any():
+        sub = order[tied]
+        order[tied] = sub[np.lexsort((j[sub], i[sub], neg[sub]))]
+    return order
+
+
+def evaluate_grasps(centres, normals, cloud_points,
+                    params: GraspParams = GraspParams()) -> GraspEvaluation:
+    """Force-closure two-finger grasps between patches, ranked best first.
+
+    Parameters
+    ----------
+    centres : (k, 3) float64
+        Patch centres (contact points), metres, world frame.
+    normals : (k, 3) float64
+        Outward patch normals (normalised here; zero rows are an error).
+    cloud_points : (n, 3) float64
+        The whole fused cloud, metres: its centroid estimates the centre of
+        mass and its largest distance to the centroid is ``m``.
+    params : GraspParams
+        Friction, gripper span, threshold.
+
+    Returns
+    -------
+    GraspEvaluation
+        Empty when there are fewer than two patches.
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes, NaN/Inf, zero normals, patches with an empty cloud, or a
+        cloud whose points all coincide (``m = 0``: ``Qd`` is undefined).
+
+    Notes
+    -----
+    ``Qf = ((alpha - theta1) + (alpha - theta2)) / (2 alpha)``. The report
+    prints ``(phi1 + phi2) / (2 alpha)`` with ``phi_i`` the angle between axis
+    and cone centre, but its text fixes the meaning this formula has: 1 for
+    perfectly opposed contacts, 0 for a grasp on the point of slipping.
+
+    ``Qd = (m - d) / m`` with ``d`` the distance from the centroid to the line
+    through the two patch centres (report eqs. 5.2, 5.4).
+
+    Pruning: see :func:`_force_closure_pairs`; ``pairs_scored`` counts the pairs
+    it tests. No force-closure pair is lost (tested against brute force).
+    """
+    C = as_points(centres, "centres")
+    N = as_points(normals, "normals")
+    if N.shape != C.shape:
+        raise ValueError(f"normals: expected shape {C.shape} (one per centre), got {N.shape}")
+    lengths = np.linalg.norm(N, axis=1)
+    if (lengths <= 0).any():
+        raise ValueError(f"normals: expected non-zero vectors, got {int((lengths <= 0).sum())} "
+                         f"zero row(s) (first at row {int(np.flatnonzero(lengths <= 0)[0])})")
+    N = N / lengths[:, None]
+    cloud = as_points(cloud_points, "cloud_points")
+    k = C.shape[0]
+    if cloud.shape[0] == 0:
+        if k:
+            raise ValueError(f"cloud_points: expected the cloud the {k} patches came from, "
+                             f"got an empty (0, 3) array")
+        centroid, m = np.zeros(3), 0.0
+    else:
+        centroid = cloud.mean(axis=0)
+        m = float(np.sqrt(np.max(np.einsum("ij,ij->i", cloud - centroid, cloud - centroid))))
+    if k >= 2 and m <= 0.0:
+        raise ValueError("cloud_points: expected points spread around their centroid (m > 0), "
+                         f"got {cloud.shape[0]} coincident point(s): Qd is undefined")
+    if k >= 2:
+        # About the centroid the block products carry no cancellation.
+        pairs, geometry, scored = _force_closure_pairs(C - centroid, N, params)
+    else:
+        pairs, geometry, scored = np.zeros((2, 0), np.int64), np.zeros((4, 0)), 0
+    table = _qualities(geometry, m, params.alpha)
+    n_good = int((table[3] >= params.quality_threshold).sum())
+    order = _rank(table[3], pairs[0], pairs[1], params.max_grasps)
+    # One 1-D take per row: contiguous results, faster than a 2-D take along axis 1.
+    ranked = [np.take(row, order) for row in (*pairs, *table)]
+    return GraspEvaluation(*ranked, C, N, k * k - k, int(scored), int(geometry.shape[1]),
+                           n_good, centroid, m, params)
+
+
+def to_messages(evaluation: GraspEvaluation, top_k: int | None = 10) -> list[Grasp]:
+    """The best ``top_k`` grasps (all when ``None``) as :class:`common.messages.Grasp`."""
+    g = len(evaluation) if top_k is None else min(int(top_k), len(evaluation))
+    ev = evaluation
+    return [Grasp(p1=ev.centres[ev.i[r]].copy(), p2=ev.centres[ev.j[r]].copy(),
+                  n1=ev.normals[ev.i[r]].copy(), n2=ev.normals[ev.j[r]].copy(),
+                  width=float(ev.width[r]), q_friction=float(ev.q_friction[r]),
+                  q_distance=float(ev.q_distance[r]), quality=float(ev.quality[r]),
+                  mu_min=float(ev.mu_min[r]))
+            for r in range(g)]
+
+
+def best_grasp(evaluation: GraspEvaluation) -> dict | None:
+    """The best grasp as a JSON-ready dict (metres, plain lists), or ``None`` if there is none.
+
+    Keys: ``quality, q_friction, q_distance, mu_min, p1, p2, n1, n2, width``.
+    """
+    grasps = to_messages(evaluation, top_k=1)
+    return grasps[0].as_dict() if grasps else None
