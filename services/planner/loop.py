@@ -72,12 +72,14 @@ def run_search(scanner, initial_row: int, strategy, loop: LoopParams = LoopParam
         state = step.state
         grasp_set = None
         normals = None
+        sizes = None
         if step.report.accepted:
             normals = step.patches.normals
+            sizes = step.patches.n_points
             grasp_set = grasp_set_message(run_id, len(state.views), state.points.shape[0],
                                           step.patches.centres.shape[0], step.evaluation,
                                           perception.top_k)
-        decision = planner.observe(row, step.report, normals, grasp_set)
+        decision = planner.observe(row, step.report, normals, grasp_set, sizes)
         trace.scans.append(scan)
         trace.reports.append(step.report)
         trace.decisions.append(decision.message)

@@ -5,6 +5,15 @@ scan produced (registration report, patch normals, ranked grasps) and answers
 with the next view or a stop. The in-process loop (:mod:`services.planner.loop`)
 and the planner service feed it the same messages, so both take the same views.
 
+Overlap prediction (``predict_overlap``, on by default): the report re-voted
+when a chosen view failed to register, which for a real robot means a wasted
+scan. Before choosing, the planner predicts each cell's overlap with the model
+as the points of the patches that face it (normal . d >= cos 75 deg, the
+sensor's grazing limit) and does not choose cells predicted below
+``min_predicted_overlap`` points for this round (they stay candidates later).
+A scan that still fails to register is excluded and re-voted, as in the report.
+Every scan taken counts as a view, accepted or not: it is the robot's cost.
+
 Earlier grasps (``earlier_grasps``): the best Q can fall as views are added
 (the partial cloud's centroid moves; greedy patch finding depends on point
 order). The default ``"rescore"`` keeps the best grasp found so far as a
@@ -37,6 +46,9 @@ class LoopParams:
     max_views: int = 12
     earlier_grasps: str = "rescore"
     vote: VoteParams = field(default_factory=VoteParams)
+    predict_overlap: bool = True
+    min_predicted_overlap: int = 30
+    facing_cos: float = 0.2588  # cos 75 deg: the sensor's default grazing limit
 
 
 @dataclass(frozen=True)
@@ -75,8 +87,8 @@ class SeedStrategy:
     def __init__(self, params: VoteParams):
         self.params = params
 
-    def choose(self, normals, sphere: ViewSphere, seen, excluded):
-        return vote(normals, sphere.directions, seen, excluded, self.params)
+    def choose(self, normals, sphere: ViewSphere, seen, excluded, feasible=None):
+        return vote(normals, sphere.directions, seen, excluded, self.params, feasible)
 
 
 class RandomStrategy:
@@ -87,12 +99,14 @@ class RandomStrategy:
     def __init__(self, seed: int):
         self.rng = np.random.default_rng(seed)
 
-    def choose(self, normals, sphere: ViewSphere, seen, excluded):
+    def choose(self, normals, sphere: ViewSphere, seen, excluded, feasible=None):
         from services.planner.voting import VoteResult
 
         cand = np.ones(len(sphere), dtype=bool)
         cand[list(seen)] = False
         cand[list(excluded)] = False
+        if feasible is not None and (cand & feasible).any():
+            cand &= feasible
         z = np.zeros(len(sphere))
         if not cand.any():
             return VoteResult(z, z, cand, None, 0.0, 0, "no unseen view left")
@@ -108,7 +122,7 @@ class FixedStrategy:
     def __init__(self, rows):
         self.rows = list(rows)
 
-    def choose(self, normals, sphere: ViewSphere, seen, excluded):
+    def choose(self, normals, sphere: ViewSphere, seen, excluded, feasible=None):
         from services.planner.voting import VoteResult
 
         cand = np.ones(len(sphere), dtype=bool)
@@ -155,6 +169,7 @@ class Planner:
         self.quality_after: list[float] = []
         self.best: m.Grasp | None = None
         self.last_normals = np.zeros((0, 3))
+        self.last_sizes = np.zeros(0)
         self.step = 0
         self.finished: Decision | None = None
 
@@ -172,8 +187,12 @@ class Planner:
 
     # -- the decision ------------------------------------------------------------
     def observe(self, row: int, report: m.RegistrationReport, normals: np.ndarray | None,
-                grasps: m.GraspSet | None) -> Decision:
-        """Take the outcome of scanning view ``row`` and decide what to do next."""
+                grasps: m.GraspSet | None, patch_points: np.ndarray | None = None) -> Decision:
+        """Take the outcome of scanning view ``row`` and decide what to do next.
+
+        ``normals`` (k, 3) and ``patch_points`` (k,) are the patches' unit normals and
+        point counts (``Patches.normals``, ``Patches.n_points``) of the new fused cloud.
+        """
         if self.finished is not None:
             raise RuntimeError("planner: observe() called after the run ended")
         self.step += 1
@@ -183,6 +202,8 @@ class Planner:
             self.seen.append(row)
             self.last_normals = (np.zeros((0, 3)) if normals is None
                                  else np.asarray(normals, dtype=np.float64))
+            self.last_sizes = (np.ones(self.last_normals.shape[0]) if patch_points is None
+                               else np.asarray(patch_points, dtype=np.float64))
             self._update_best(grasps)
             record["patches"] = int(self.last_normals.shape[0])
         else:
@@ -197,7 +218,8 @@ class Planner:
         if len(self.attempts) >= self.params.max_views:
             return self._finish(False, f"no grasp within {self.params.max_views} views "
                                        f"(best quality {q:.3f})")
-        result = self.strategy.choose(self.last_normals, self.sphere, self.seen, self.excluded)
+        result = self.strategy.choose(self.last_normals, self.sphere, self.seen, self.excluded,
+                                      self._feasible())
         decision = m.ViewDecision(
             run_id=self.run_id, step=self.step, cell_ids=self.sphere.ids.astype(np.int64),
             votes=np.asarray(result.votes, np.float64),
@@ -218,6 +240,19 @@ class Planner:
             return self._finish(False, f"no grasp: {result.reason} after {len(self.attempts)} "
                                        f"views (best quality {q:.3f})", decision)
         return Decision(int(result.chosen), False, False, result.reason, decision)
+
+    def _feasible(self) -> np.ndarray | None:
+        """Cells predicted to overlap the model enough to register (None: no prediction)."""
+        if not self.params.predict_overlap or self.last_normals.shape[0] == 0:
+            return None
+        facing = (self.sphere.directions @ self.last_normals.T) >= self.params.facing_cos
+        overlap = facing @ self.last_sizes
+        ok = overlap >= self.params.min_predicted_overlap
+        cand = np.ones(len(self.sphere), dtype=bool)
+        cand[self.seen] = False
+        cand[self.excluded] = False
+        # If no candidate is predicted to register, predict nothing rather than stop.
+        return ok if (ok & cand).any() else None
 
     def _update_best(self, grasps: m.GraspSet | None) -> None:
         cands = []

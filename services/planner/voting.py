@@ -74,7 +74,8 @@ class VoteResult:
     reason: str
 
 
-def vote(normals, directions, seen, excluded=(), params: VoteParams = VoteParams()) -> VoteResult:
+def vote(normals, directions, seen, excluded=(), params: VoteParams = VoteParams(),
+         feasible=None) -> VoteResult:
     """Vote for the next view.
 
     Parameters
@@ -88,6 +89,9 @@ def vote(normals, directions, seen, excluded=(), params: VoteParams = VoteParams
     excluded : sequence of int
         Row indices of cells that may not be chosen (tried and rejected).
     params : VoteParams
+    feasible : (m,) bool, optional
+        Cells predicted to register (this round only); infeasible cells cannot be chosen but,
+        unlike ``excluded``, do not count as visited.
     """
     N = np.asanyarray(normals, dtype=np.float64).reshape(-1, 3)
     D = np.asanyarray(directions, dtype=np.float64)
@@ -105,6 +109,8 @@ def vote(normals, directions, seen, excluded=(), params: VoteParams = VoteParams
     candidates = np.ones(m, dtype=bool)
     candidates[seen] = False
     candidates[excluded] = False
+    if feasible is not None:
+        candidates &= np.asarray(feasible, dtype=bool)
     votes = np.zeros(m)
     n_voting = 0
     if candidates.any() and N.shape[0]:
