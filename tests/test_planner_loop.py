@@ -1,4 +1,4 @@
-"""The grasp-finding loop on the built-in block and on the real bunny scans (issue: best next view)."""
+"""The grasp-finding loop on the built-in block and on the real bunny scans."""
 
 from __future__ import annotations
 
