@@ -1,0 +1,692 @@
+"""Register one range scan onto the fused model: partial-overlap ICP with rejection rules.
+
+The report (sections 3.2 and 3.4) registers a new scan ``P`` onto the model ``Q`` with ICP
+from a good initial pose, pairs only points closer than a tolerance equal to the sampling
+spacing, and treats a scan that shares fewer than ``n / 30`` points with the model as
+*distinct*. Here the initial pose is the robot's nominal sensor pose, so ICP runs
+coarse-to-fine: the first maximum pair distance covers the declared pose error, the last is
+the tolerance.
+
+Point-to-plane is used, chosen by measurement (``docs/registration.md``): on bun000 + bun045
+it lands 0.09 mm / 0.09 deg from the recorded pose where point-to-point stops 0.3-0.4 mm /
+0.26-0.39 deg away, on block views that share two faces its rotation error is 0.03-0.08 deg
+against 0.08-0.55 deg, and it converges in fewer iterations (a third of the time). Its
+information matrix also tells when the overlap cannot fix the pose (a single shared plane
+lets the scan slide), which point-to-point hides behind nearest-neighbour artefacts.
+
+Rules, each named in :attr:`RegistrationResult.rule`:
+
+``"distinct"`` (rejected)
+    fewer than ``n / min_overlap_divisor`` pairs within the tolerance, the report's rule.
+    Given the scan's viewing direction, only model surface facing the new sensor is matched,
+    so front and back views of an object are distinct however far ICP could drag them.
+``"ill-conditioned"`` (rejected)
+    fewer than ``min_constrained`` (3) of the six pose directions are constrained.
+``"kinematic-bound"`` (rejected)
+    the correction moves the scan centroid, or turns the scan, further than ``max_sigma``
+    declared standard deviations of the pose error allow: the robot knows roughly where its
+    sensor was.
+``"accepted-degenerate"``
+    some directions are unconstrained (two box views that share only the top face leave x, y
+    and yaw free). The scan is registered from its nominal pose with every update projected
+    onto the constrained eigen-directions (degeneracy-aware ICP, Zhang, Kaess & Singh 2016,
+    "solution remapping"), so the nominal pose is kept where the data say nothing;
+    ``frozen_axes`` names those directions. Weakly constrained directions (eigenvalue
+    ratio below ``weak_factor * min_eigen_ratio``) may refine the nominal pose, but if the
+    result breaks the kinematic bound they are frozen too and the scan registered again.
+``"accepted"``, and ``"insufficient-data"`` (rejected) for scans of under 3 distinct points.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from common.geometry import as_points, invert_T, make_T, rotation_angle, transform_points
+
+__all__ = [
+    "METHODS",
+    "AXES",
+    "RULES",
+    "RegistrationParams",
+    "RegistrationResult",
+    "register",
+    "information_matrix",
+    "estimate_normals",
+    "pose_errors",
+]
+
+METHODS = ("point_to_plane", "point_to_point")
+#: The six pose directions: rotations about, then translations along, world x, y, z.
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
+RULES = ("accepted", "accepted-degenerate", "distinct", "ill-conditioned", "kinematic-bound",
+         "insufficient-data")
+#: Fewest points a scan needs to be registered at all (three fix a rigid pose).
+MIN_POINTS = 3
+#: Pairs whose normals differ by more than 45 deg are not the same surface (cos 45 deg).
+_NORMALS_AGREE = np.sqrt(0.5)
+#: Gauss-Newton stops when pair count and RMS distance change by less than this fraction.
+_GN_SETTLED = 1e-4
+
+o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
+
+
+@dataclass(frozen=True)
+class RegistrationParams:
+    """Settings of :func:`register`.
+
+    Attributes
+    ----------
+    tolerance_factor : float
+        Pair tolerance as a multiple of the sampling spacing (the report: 1 mm at 1 mm, so 1).
+    tolerance_m : float or None
+        Absolute tolerance, metres; overrides ``tolerance_factor`` when given.
+    method : str
+        ``"point_to_plane"`` (default, see the module docstring) or ``"point_to_point"``.
+    coarse_factor : float
+        First maximum pair distance as a multiple of the displacement the declared pose error
+        is expected to cause (at least three tolerances).
+    n_stages : int
+        Coarse-to-fine stages; the distances shrink geometrically to the tolerance.
+    max_iterations : int
+        ICP iterations per stage at most.
+    convergence : float
+        Relative change of fitness and RMS error that ends an open3d stage.
+    coarse_points : int
+        Most scan and model points used by the coarse stages and the first look at the
+        overlap (an even stride of the raster-ordered scans); the last stage uses all.
+    min_overlap_divisor : float
+        Distinct when pairs < n / min_overlap_divisor (report: 30).
+    min_facing : float
+        With oriented model normals and the scan's viewing direction, model points whose
+        normal has a smaller cosine with that direction are not matched: the sensor cannot
+        have seen them (0.1: incidence up to 84 deg).
+    max_sigma : float
+        Kinematic bound, in declared standard deviations of the pose error.
+    min_eigen_ratio : float
+        A pose direction is constrained when its eigenvalue of the scaled point-to-plane
+        information matrix is at least this fraction of the largest. Measured
+        (``docs/registration.md``): at 0.003, 7 of 272 block view pairs slid along an edge
+        and were rejected; at 0.03, 26 of 70 accepted pairs of the Stanford scan set froze
+        real but weak constraints and kept up to 5 mm of pose error where ICP gets 0.2-1 mm.
+    weak_factor : float
+        Directions below ``weak_factor * min_eigen_ratio`` are weak: they may refine the
+        nominal pose, but when the result breaks the kinematic bound they are frozen and the
+        scan registered again before it is rejected.
+    min_constrained : int
+        Fewest constrained directions to accept (3, one shared plane: its two tilts and the
+        offset along its normal; a narrow strip fixes only 2).
+    normal_radius_factor : float
+        Normal-estimation neighbourhood radius as a multiple of the spacing.
+    normal_max_nn : int
+        Most neighbours per normal.
+    """
+
+    tolerance_factor: float = 1.0
+    tolerance_m: float | None = None
+    method: str = "point_to_plane"
+    coarse_factor: float = 2.0
+    n_stages: int = 3
+    max_iterations: int = 30
+    convergence: float = 1e-6
+    coarse_points: int = 2000
+    min_overlap_divisor: float = 30.0
+    min_facing: float = 0.1
+    max_sigma: float = 4.0
+    min_eigen_ratio: float = 0.01
+    weak_factor: float = 3.0
+    min_constrained: int = 3
+    normal_radius_factor: float = 3.0
+    normal_max_nn: int = 30
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"RegistrationParams.method: expected one of {METHODS}, "
+                             f"got {self.method!r}")
+        for name in ("tolerance_factor", "coarse_factor", "convergence", "min_overlap_divisor",
+                     "max_sigma", "min_eigen_ratio", "weak_factor", "normal_radius_factor"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and np.isfinite(value) and value > 0):
+                raise ValueError(f"RegistrationParams.{name}: expected a finite number > 0, "
+                                 f"got {value!r}")
+        if self.tolerance_m is not None and not (np.isfinite(self.tolerance_m)
+                                                 and self.tolerance_m > 0):
+            raise ValueError(f"RegistrationParams.tolerance_m: expected None or metres > 0, "
+                             f"got {self.tolerance_m!r}")
+        if not (np.isfinite(self.min_facing) and -1.0 <= self.min_facing < 1.0):
+            raise ValueError(f"RegistrationParams.min_facing: expected a cosine in [-1, 1), "
+                             f"got {self.min_facing!r}")
+        for name, lo, hi in (("n_stages", 1, 10), ("max_iterations", 1, 1000),
+                             ("min_constrained", 1, 6), ("normal_max_nn", 3, 1000),
+                             ("coarse_points", 100, 10_000_000)):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi):
+                raise ValueError(f"RegistrationParams.{name}: expected an int in [{lo}, {hi}], "
+                                 f"got {value!r}")
+
+    def tolerance(self, spacing_m: float) -> float:
+        """Pair tolerance, metres, for scans sampled at ``spacing_m``."""
+        if self.tolerance_m is not None:
+            return float(self.tolerance_m)
+        return self.tolerance_factor * float(spacing_m)
+
+    def schedule(self, tolerance_m: float, expected_m: float) -> np.ndarray:
+        """Maximum pair distances of the stages, metres, decreasing to ``tolerance_m``.
+
+        ``expected_m`` is the displacement the declared pose error is expected to cause.
+        """
+        if self.n_stages == 1:
+            return np.array([float(tolerance_m)])
+        start = max(self.coarse_factor * expected_m, 3.0 * tolerance_m)
+        return np.geomspace(start, tolerance_m, self.n_stages)
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """Outcome of :func:`register`.
+
+    Attributes
+    ----------
+    T_correction : (4, 4) float64
+        World -> world correction of the nominally placed scan: the recovered pose is
+        ``T_correction @ T_world_sensor_nominal``. When rejected it is the estimate that was
+        turned down (identity if ICP never ran); apply it only if ``accepted``.
+    accepted : bool
+    rule : str
+        One of :data:`RULES`.
+    reason : str
+        The decision with the figures behind it.
+    n_points : int
+        Points in the scan.
+    correspondences : int
+        Scan points within the tolerance of a model point at the final pose.
+    mean_error_m : float or None
+        Mean distance of those pairs, metres (report Table A.2, there in mm).
+    fitness : float
+        ``correspondences / n_points``.
+    correction_m : float
+        Displacement of the scan centroid by ``T_correction``, metres.
+    correction_rad : float
+        Rotation angle of ``T_correction``, radians.
+    condition_number : float
+        Largest over smallest eigenvalue of the scaled information matrix (inf if singular).
+    eigenvalues : (6,) float64
+        Its eigenvalues, ascending, over the largest (zeros when not computed).
+    frozen_axes : tuple of str
+        Directions of :data:`AXES` kept at the nominal pose (mostly inside the frozen
+        subspace); empty unless degenerate.
+    corr_source_idx, corr_target_idx : (k,) int64
+        Final pairs at the tolerance: scan row -> model row.
+    tolerance_m : float
+    elapsed_s : float
+    stages_m : (s,) float64
+        Maximum pair distance of each stage, metres.
+    """
+
+    T_correction: np.ndarray
+    accepted: bool
+    rule: str
+    reason: str
+    n_points: int
+    correspondences: int
+    mean_error_m: float | None
+    fitness: float
+    correction_m: float
+    correction_rad: float
+    condition_number: float
+    eigenvalues: np.ndarray
+    frozen_axes: tuple[str, ...]
+    corr_source_idx: np.ndarray
+    corr_target_idx: np.ndarray
+    tolerance_m: float
+    elapsed_s: float
+    stages_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None) -> np.ndarray:
+    """Unit surface normals from local plane fits (open3d).
+
+    Parameters
+    ----------
+    points : (n, 3) float64
+        Metres.
+    radius_m : float
+        Neighbourhood radius, metres.
+    max_nn : int
+        Most neighbours per fit.
+    towards : (3,) float64, optional
+        Flip normals to a positive dot product with this direction (object -> sensor).
+
+    Returns
+    -------
+    (n, 3) float64
+    """
+    P = as_points(points)
+    if P.shape[0] == 0:
+        return np.zeros((0, 3))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m),
+                                                              max_nn=int(max_nn)))
+    N = np.asarray(pcd.normals).copy()
+    if towards is not None:
+        N[N @ np.asarray(towards, dtype=np.float64) < 0] *= -1.0
+    return N
+
+
+def information_matrix(points, normals, centre, radius_m: float) -> np.ndarray:
+    """Scaled point-to-plane information matrix of a set of pairs, per pair.
+
+    The pose is parameterised as ``(radius * rotation vector about centre, translation)``,
+    so all six coordinates are lengths and rotations compare with translations.
+
+    Parameters
+    ----------
+    points : (k, 3) float64
+        Paired scan points, metres.
+    normals : (k, 3) float64
+        Model normals of the pairs.
+    centre : (3,) float64
+        Centre of rotation, metres.
+    radius_m : float
+        Lever arm turning rotation into displacement, metres.
+
+    Returns
+    -------
+    (6, 6) float64
+        ``J.T @ J / k`` with rows ``J_i = [((p_i - c) x n_i) / r, n_i]``.
+    """
+    J = np.hstack([np.cross(points - centre, normals) / radius_m, normals])
+    return J.T @ J / max(len(J), 1)
+
+
+def pose_errors(points_sensor, T_recovered, T_true) -> tuple[float, float]:
+    """RMS point displacement (mm) and rotation angle (deg) between two sensor poses.
+
+    Parameters
+    ----------
+    points_sensor : (n, 3) float64
+        The scan in its sensor frame, metres.
+    T_recovered, T_true : (4, 4) float64
+        ``T_world_sensor`` as registered and as it really was.
+
+    Returns
+    -------
+    pose_error_mm : float
+        RMS over the points of ``|T_recovered p - T_true p|``, millimetres.
+    pose_error_deg : float
+        Angle of ``R_recovered R_true^T``, degrees.
+    """
+    P = as_points(points_sensor, "points_sensor", allow_empty=False)
+    Ta, Tb = np.asarray(T_recovered, dtype=np.float64), np.asarray(T_true, dtype=np.float64)
+    d = transform_points(Ta, P) - transform_points(Tb, P)
+    rms = float(np.sqrt(np.mean(np.sum(d * d, axis=1))))
+    return rms * 1e3, float(np.degrees(rotation_angle(Ta[:3, :3] @ Tb[:3, :3].T)))
+
+
+# --- conditioning ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Conditioning:
+    rel: np.ndarray  # (6,) ascending eigenvalues over the largest
+    vectors: np.ndarray  # (6, 6) eigenvectors as columns
+    condition_number: float
+    centre: np.ndarray  # (3,) centroid of the paired scan points
+    radius: float
+
+    def constrained(self, min_ratio: float) -> np.ndarray:
+        return self.rel >= min_ratio
+
+
+def _conditioning(X, pairs, normals, tol) -> _Conditioning:
+    overlap = X[pairs[:, 0]]
+    c = overlap.mean(axis=0)
+    # The lever is the whole scan's radius: a tilt the overlap hardly feels can still swing
+    # the far side of the scan by millimetres.
+    radius = max(float(np.sqrt(np.mean(np.sum((X - c) ** 2, axis=1)))), tol)
+    w, V = np.linalg.eigh(information_matrix(overlap, normals[pairs[:, 1]], c, radius))
+    w = np.clip(w, 0.0, None)
+    rel = w / w[-1] if w[-1] > 0 else np.zeros(6)
+    cond = float(w[-1] / w[0]) if w[0] > 0 else float("inf")
+    return _Conditioning(rel, V, cond, c, radius)
+
+
+def _frozen_axes(frozen_basis) -> tuple[str, ...]:
+    """World axes lying mostly (> 50 %) in the frozen subspace (``mixedK`` if none does)."""
+    if frozen_basis.shape[1] == 0:
+        return ()
+    share = np.sum(frozen_basis ** 2, axis=1)  # squared norm of each axis' projection
+    names = tuple(a for a, s in zip(AXES, share, strict=True) if s > 0.5)
+    return names or tuple(f"mixed{i}" for i in range(frozen_basis.shape[1]))
+
+
+# --- ICP -------------------------------------------------------------------------------
+
+
+def _cloud(points, normals=None):
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    if normals is not None:
+        cloud.normals = o3d.utility.Vector3dVector(normals)
+    return cloud
+
+
+def _icp_open3d(coarse, full, stages, params: RegistrationParams):
+    """Coarse-to-fine open3d ICP on (source, target) cloud pairs; returns (T, final pairs).
+
+    The coarse stages only bring the scan within the next stage's reach, so they run on the
+    thinned ``coarse`` clouds; the last stage, at the tolerance, on the ``full`` ones.
+    """
+    reg = o3d.pipelines.registration
+    if params.method == "point_to_plane":
+        estimation = reg.TransformationEstimationPointToPlane()
+    else:
+        estimation = reg.TransformationEstimationPointToPoint()
+    criteria = reg.ICPConvergenceCriteria(params.convergence, params.convergence,
+                                          params.max_iterations)
+    T = np.eye(4)
+    for d in stages[:-1]:
+        T = np.asarray(reg.registration_icp(*coarse, float(d), T, estimation,
+                                            criteria).transformation).copy()
+    result = reg.registration_icp(*full, float(stages[-1]), T, estimation, criteria)
+    # open3d reports the pairs of the last stage at the final pose
+    return (np.asarray(result.transformation).copy(),
+            np.asarray(result.correspondence_set, dtype=np.int64).reshape(-1, 2))
+
+
+def _gauss_newton_step(x, q, n, c, radius, method):
+    """Normal equations ``(H, g)`` of one ICP step in ``(r * rotvec about c, t)``."""
+    if method == "point_to_plane":
+        J = np.hstack([np.cross(x - c, n) / radius, n])
+        return J.T @ J, J.T @ np.sum((x - q) * n, axis=1)
+    a = (x - c) / radius
+    # The residual x - q moves by w x a + t, so its Jacobian is [-[a]_x, I].
+    skew = np.zeros((len(a), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -a[:, 2], a[:, 1], -a[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = a[:, 2], -a[:, 1], a[:, 0]
+    J = np.concatenate([-skew, np.broadcast_to(np.eye(3), skew.shape)], axis=2)
+    return np.einsum("nij,nik->jk", J, J), np.einsum("nij,ni->j", J, x - q)
+
+
+def _constrained_icp(P, Q, normals, stages, basis, centre0, radius, tol, params, strides):
+    """Gauss-Newton ICP whose every update lies in ``span(basis)`` (solution remapping).
+
+    ``basis`` (6, k) spans the constrained directions in the coordinates of
+    :func:`information_matrix` about ``centre0`` (a point of the uncorrected scan). Coarse
+    stages use every ``strides = (sp, sq)``-th scan and model point. Returns the correction
+    and a KD-tree of ``Q``.
+    """
+    T = np.eye(4)
+    sp, sq = strides
+    full_tree = cKDTree(Q)
+    coarse_tree = full_tree if sq == 1 else cKDTree(Q[::sq])
+    for i, d in enumerate(stages):
+        last = i == len(stages) - 1
+        X0, Qs, Ns = (P, Q, normals) if last else (P[::sp], Q[::sq], normals[::sq])
+        tree = full_tree if last else coarse_tree
+        before = (0, np.inf)
+        for _ in range(params.max_iterations):
+            X = transform_points(T, X0)
+            dist, j = tree.query(X, distance_upper_bound=float(d))
+            ok = np.isfinite(dist)
+            if ok.sum() < MIN_POINTS:
+                break
+            now = (int(ok.sum()), float(np.sqrt(np.mean(dist[ok] ** 2))))
+            if (abs(now[0] - before[0]) <= _GN_SETTLED * now[0]
+                    and abs(now[1] - before[1]) <= _GN_SETTLED * now[1]):
+                break
+            before = now
+            c = transform_points(T, centre0[None])[0]
+            H, g = _gauss_newton_step(X[ok], Qs[j[ok]], Ns[j[ok]], c, radius, params.method)
+            # lstsq, not solve: a coarse stage's few pairs may not fix every kept direction
+            delta = basis @ -np.linalg.lstsq(basis.T @ H @ basis, basis.T @ g, rcond=None)[0]
+            # Trust region: the pairs say nothing about poses beyond their own reach.
+            delta *= min(1.0, float(d) / max(float(np.linalg.norm(delta)), 1e-300))
+            R = Rotation.from_rotvec(delta[:3] / radius).as_matrix()
+            T = make_T(R, c - R @ c + delta[3:]) @ T
+            if np.linalg.norm(delta) < 1e-3 * tol:
+                break
+    return T, full_tree
+
+
+def _pairs_at(T, P, tree, tolerance):
+    dist, j = tree.query(transform_points(T, P), distance_upper_bound=tolerance)
+    ok = np.isfinite(dist)
+    return np.column_stack([np.flatnonzero(ok), j[ok]]).astype(np.int64)
+
+
+# --- decision --------------------------------------------------------------------------
+
+
+def _rejected(rule, reason, n, tol, t0, **extra):
+    empty = np.zeros(0, dtype=np.int64)
+    values = dict(T_correction=np.eye(4), accepted=False, rule=rule, reason=reason, n_points=n,
+                  correspondences=0, mean_error_m=None, fitness=0.0, correction_m=0.0,
+                  correction_rad=0.0, condition_number=float("inf"), eigenvalues=np.zeros(6),
+                  frozen_axes=(), corr_source_idx=empty, corr_target_idx=empty, tolerance_m=tol)
+    values.update(extra)
+    return RegistrationResult(**values, elapsed_s=time.perf_counter() - t0)
+
+
+def _checked(name, value, shape):
+    arr = as_points(value, name)
+    if arr.shape != shape:
+        raise ValueError(f"register: expected {name} of shape {shape}, got {arr.shape}")
+    return arr
+
+
+def register(points_world_nominal, model_points, model_normals=None,
+             params: RegistrationParams | None = None, pose_sigma_m: float = 0.0,
+             pose_sigma_rad: float = 0.0, spacing_m: float = 1e-3, *,
+             view_direction=None, scan_normals=None) -> RegistrationResult:
+    """Register a nominally placed scan onto the model and decide whether to trust it.
+
+    Parameters
+    ----------
+    points_world_nominal : (n, 3) float64
+        The new scan in the world frame through its nominal sensor pose, metres.
+    model_points : (m, 3) float64
+        The fused model, metres (at least 3 points).
+    model_normals : (m, 3) float64, optional
+        Unit model normals; estimated (unoriented) when omitted.
+    params : RegistrationParams, optional
+    pose_sigma_m : float
+        Declared standard deviation of the sensor position error per axis, metres.
+    pose_sigma_rad : float
+        Declared standard deviation of the sensor rotation error per axis, radians, the
+        rotation being about the world origin (:func:`common.geometry.perturb_pose`).
+    spacing_m : float
+        Sampling spacing, metres; sets the tolerance.
+    view_direction : (3,) float64, optional
+        Nominal unit direction object -> new sensor, world frame. Requires ``model_normals``
+        oriented outwards (towards the sensors that saw them); only model points facing the
+        new sensor are matched (``params.min_facing``).
+    scan_normals : (n, 3) float64, optional
+        Unit normals of the new scan, same frame, sign irrelevant. When given, the first look
+        at the overlap ignores pairs whose normals differ by over 45 deg, which would fake a
+        constraint across an edge (a side face paired with a top face).
+
+    Returns
+    -------
+    RegistrationResult
+
+    Raises
+    ------
+    ValueError
+        Malformed arrays (shape, NaN/Inf), a model of under 3 points, negative sigmas or a
+        non-positive spacing. A usable but uninformative scan is rejected, not raised.
+    """
+    t0 = time.perf_counter()
+    params = params or RegistrationParams()
+    P = as_points(points_world_nominal, "points_world_nominal")
+    Q = as_points(model_points, "model_points")
+    for name, value in (("pose_sigma_m", pose_sigma_m), ("pose_sigma_rad", pose_sigma_rad)):
+        if not (np.isfinite(value) and value >= 0):
+            raise ValueError(f"register: expected {name} finite and >= 0, got {value!r}")
+    if not (np.isfinite(spacing_m) and spacing_m > 0):
+        raise ValueError(f"register: expected spacing_m > 0 metres, got {spacing_m!r}")
+    if Q.shape[0] < MIN_POINTS:
+        raise ValueError(f"register: expected a model of at least {MIN_POINTS} points, "
+                         f"got {Q.shape[0]}")
+    normals = (None if model_normals is None
+               else _checked("model_normals", model_normals, Q.shape))
+    Ns = None if scan_normals is None else _checked("scan_normals", scan_normals, P.shape)
+    if view_direction is not None:
+        if normals is None:
+            raise ValueError("register: view_direction needs oriented model_normals, got None")
+        d = np.asarray(view_direction, dtype=np.float64).reshape(-1)
+        if d.shape != (3,) or not np.isfinite(d).all() or np.linalg.norm(d) < 1e-9:
+            raise ValueError(f"register: expected view_direction as a finite non-zero (3,) "
+                             f"vector, got {view_direction!r}")
+    tol = params.tolerance(spacing_m)
+    n = P.shape[0]
+    spread = float(np.ptp(P, axis=0).max()) if n else 0.0
+    if n < MIN_POINTS or spread <= tol:
+        return _rejected("insufficient-data",
+                         f"scan has {n} point(s) spanning {spread * 1e3:.3g} mm; expected at "
+                         f"least {MIN_POINTS} spanning more than the {tol * 1e3:.3g} mm "
+                         f"tolerance", n, tol, t0)
+    if normals is None:
+        normals = estimate_normals(Q, params.normal_radius_factor * spacing_m,
+                                   params.normal_max_nn)
+
+    index = np.arange(Q.shape[0])
+    if view_direction is not None:
+        index = np.flatnonzero(normals @ (d / np.linalg.norm(d)) >= params.min_facing)
+        if index.size < MIN_POINTS:
+            return _rejected("distinct", f"only {index.size} model point(s) face the new "
+                             f"sensor (cosine >= {params.min_facing:g}): the views share no "
+                             f"surface", n, tol, t0)
+        Q, normals = Q[index], normals[index]
+
+    centroid = P.mean(axis=0)
+    lever = float(np.sqrt(np.mean(np.sum(P * P, axis=1))))
+    stages = params.schedule(tol, np.sqrt(3.0) * (pose_sigma_m + pose_sigma_rad * lever))
+    need = max(n / params.min_overlap_divisor, MIN_POINTS)
+
+    def distinct(k, T, where):
+        return _rejected("distinct", f"{k} pairs within {where}, fewer than "
+                         f"n/{params.min_overlap_divisor:g} = {need:.1f} (n = {n}): the scan "
+                         f"shares too little with the model", n, tol, t0, correspondences=k,
+                         fitness=k / n, T_correction=T, stages_m=stages)
+
+    def ill_conditioned(cond, mask, k, T):
+        return _rejected("ill-conditioned",
+                         f"only {int(mask.sum())} of 6 pose directions constrained (eigenvalue "
+                         f"ratios {np.array2string(cond.rel, precision=3)}; need "
+                         f"{params.min_constrained} >= {params.min_eigen_ratio:g})",
+                         n, tol, t0, correspondences=k, fitness=k / n, T_correction=T,
+                         condition_number=cond.condition_number, eigenvalues=cond.rel,
+                         frozen_axes=_frozen_axes(cond.vectors[:, ~mask]), stages_m=stages)
+
+    # Scans are stored in raster order, so a stride thins them evenly.
+    sp, sq = (max(1, -(-len(X) // params.coarse_points)) for X in (P, Q))
+    full = (_cloud(P), _cloud(Q, normals))
+    coarse = full if sp == sq == 1 else (_cloud(P[::sp]), _cloud(Q[::sq], normals[::sq]))
+
+    # Which directions can the overlap fix? Decide before ICP: an unconstrained
+    # point-to-plane solve on a degenerate overlap slides without bound.
+    pairs0 = np.asarray(o3d.pipelines.registration.evaluate_registration(
+        *coarse, float(stages[0]), np.eye(4)).correspondence_set,
+        dtype=np.int64).reshape(-1, 2) * [sp, sq]
+    if len(pairs0) * sp < need:
+        return distinct(len(pairs0) * sp, np.eye(4),
+                        f"{stages[0] * 1e3:.3g} mm at the nominal pose (counted on a subset)")
+    if Ns is not None:
+        agree = np.abs(np.sum(Ns[pairs0[:, 0]] * normals[pairs0[:, 1]], axis=1))
+        pairs0 = pairs0[agree >= _NORMALS_AGREE]
+        if len(pairs0) * sp < need:
+            return distinct(len(pairs0) * sp, np.eye(4),
+                            f"{stages[0] * 1e3:.3g} mm at the nominal pose with normals "
+                            f"agreeing within 45 deg (counted on a subset)")
+    cond0 = _conditioning(P, pairs0, normals, tol)
+    mask0 = cond0.constrained(params.min_eigen_ratio)
+    if mask0.sum() < params.min_constrained:
+        return ill_conditioned(cond0, mask0, len(pairs0) * sp, np.eye(4))
+
+    def solve(basis, centre0, radius):
+        """Register from the nominal pose moving only in ``span(basis)``: (T, pairs)."""
+        if basis.shape[1] == 6:
+            return _icp_open3d(coarse, full, stages, params)
+        T, tree = _constrained_icp(P, Q, normals, stages, basis, centre0, radius, tol, params,
+                                   (sp, sq))
+        return T, _pairs_at(T, P, tree, tol)
+
+    def settle(T, pairs, free):
+        """Check the converged pairs; re-solve while they leave more directions free."""
+        for attempt in range(4):
+            if len(pairs) < need:
+                return distinct(len(pairs), T, f"the {tol * 1e3:.3g} mm tolerance")
+            cond = _conditioning(transform_points(T, P), pairs, normals, tol)
+            mask = cond.constrained(params.min_eigen_ratio)
+            if mask.sum() < params.min_constrained:
+                return ill_conditioned(cond, mask, len(pairs), T)
+            if (~mask).sum() <= free.shape[1] or attempt == 3:
+                return T, pairs, cond, free
+            # The converged overlap leaves more directions free than the first look did
+            # (pairs across an edge can fake a constraint): freeze those too.
+            free = cond.vectors[:, ~mask]
+            T, pairs = solve(cond.vectors[:, mask],
+                             transform_points(invert_T(T), cond.centre[None])[0], cond.radius)
+        raise AssertionError("unreachable")
+
+    k = params.max_sigma * np.sqrt(3.0)
+
+    def correction(T, cond):
+        """(moved, turned, within the kinematic bound, bound text) of a correction."""
+        moved = float(np.linalg.norm(transform_points(T, centroid[None])[0] - centroid))
+        turned = rotation_angle(T)
+        # The tolerance terms are floors: ICP moves a scan that much even from an exact pose.
+        max_moved = k * (pose_sigma_m + pose_sigma_rad * float(np.linalg.norm(centroid))) + tol
+        max_turned = k * pose_sigma_rad + tol / cond.radius
+        bound = f"{max_moved * 1e3:.2f} mm / {np.degrees(max_turned):.2f} deg"
+        return moved, turned, moved <= max_moved and turned <= max_turned, bound
+
+    outcome = settle(*solve(cond0.vectors[:, mask0], cond0.centre, cond0.radius),
+                     cond0.vectors[:, ~mask0])
+    if isinstance(outcome, RegistrationResult):
+        return outcome
+    T, pairs, cond, free = outcome
+    moved, turned, within, bound = correction(T, cond)
+    strong = mask0 & (cond0.rel >= params.weak_factor * params.min_eigen_ratio)
+    weak_note = ""
+    if not within and (mask0 & ~strong).any() and strong.sum() >= params.min_constrained:
+        # A weak constraint may refine the nominal pose within the kinematic error but not
+        # overrule it (ICP escapes an edge's hold by losing the pairs that felt it): try again
+        # with the weak directions frozen too.
+        retry = settle(*solve(cond0.vectors[:, strong], cond0.centre, cond0.radius),
+                       cond0.vectors[:, ~strong])
+        if not isinstance(retry, RegistrationResult):
+            T2, pairs2, cond2, free2 = retry
+            moved2, turned2, within2, bound2 = correction(T2, cond2)
+            if within2:
+                weak_note = (f" (weak ones frozen: with them the correction was "
+                             f"{moved * 1e3:.2f} mm / {np.degrees(turned):.2f} deg, beyond the "
+                             f"kinematic bound {bound})")
+                T, pairs, cond, free = T2, pairs2, cond2, free2
+                moved, turned, within, bound = moved2, turned2, within2, bound2
+    frozen = _frozen_axes(free)
+    dist = np.linalg.norm(transform_points(T, P[pairs[:, 0]]) - Q[pairs[:, 1]], axis=1)
+    values = dict(T_correction=T, n_points=n, correspondences=len(pairs),
+                  mean_error_m=float(dist.mean()), fitness=len(pairs) / n, correction_m=moved,
+                  correction_rad=turned, condition_number=cond.condition_number,
+                  eigenvalues=cond.rel, frozen_axes=frozen, corr_source_idx=pairs[:, 0],
+                  corr_target_idx=index[pairs[:, 1]], tolerance_m=tol, stages_m=stages)
+    summary = f"{len(pairs)} pairs ({len(pairs) / n:.1%}), mean error {dist.mean() * 1e3:.3f} mm"
+    if not within:
+        values.update(accepted=False, rule="kinematic-bound", reason=(
+            f"correction of {moved * 1e3:.2f} mm / {np.degrees(turned):.2f} deg exceeds the "
+            f"kinematic bound {bound} ({params.max_sigma:g} sigma of the declared pose "
+            f"error); {summary}"))
+    elif free.shape[1]:
+        values.update(accepted=True, rule="accepted-degenerate", reason=(
+            f"{summary}; {free.shape[1]} direction(s) the overlap does not constrain kept at "
+            f"the nominal pose: {', '.join(frozen)}{weak_note}"))
+    else:
+        values.update(accepted=True, rule="accepted", reason=(
+            f"{summary}, correction {moved * 1e3:.2f} mm / {np.degrees(turned):.2f} deg"))
+    return RegistrationResult(**values, elapsed_s=time.perf_counter() - t0)
