@@ -103,6 +103,8 @@ class RegistrationReport:
     pose_error_mm: float | None = None
     pose_error_deg: float | None = None
     elapsed_s: float = 0.0
+    n_fused: int = 0
+    frozen_axes: list[str] = ()
 
 
 @register

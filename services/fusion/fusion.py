@@ -132,7 +132,8 @@ def to_report(scan: Scan, result: RegistrationResult, T_nominal, T_truth_model=N
         correction_mm=result.correction_m * 1e3,
         correction_deg=float(np.degrees(result.correction_rad)),
         condition_number=float(cond) if np.isfinite(cond) else None,
-        pose_error_mm=err_mm, pose_error_deg=err_deg, elapsed_s=float(result.elapsed_s))
+        pose_error_mm=err_mm, pose_error_deg=err_deg, elapsed_s=float(result.elapsed_s),
+        n_fused=int(n_fused or 0), frozen_axes=[str(a) for a in (result.frozen_axes or ())])
 
 
 def _first(scan: Scan, P, T, d, params: RegistrationParams, t0) -> tuple[FusionState,

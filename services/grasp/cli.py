@@ -26,7 +26,8 @@ def grasp_views(scanner, views, perception, run_id: str = "grasp") -> dict:
                      "accepted": rep.accepted, "rule": rep.rule, "reason": rep.reason,
                      "correspondences": rep.correspondences, "mean_error_mm": rep.mean_error_mm,
                      "fitness": rep.fitness, "pose_error_mm": rep.pose_error_mm,
-                     "pose_error_deg": rep.pose_error_deg})
+                     "pose_error_deg": rep.pose_error_deg, "n_fused": rep.n_fused,
+                     "frozen_axes": list(rep.frozen_axes)})
     t1 = time.perf_counter()
     patches, ev, timings = grasp_stage(state.points, state.view_dirs, perception)
     return {"object": scanner.name, "points": int(state.points.shape[0]),
