@@ -1,0 +1,107 @@
+"""``nbv bench``: per-stage times on clouds of about 4k, 40k and 200k points.
+
+Stages and inputs (each timed on its own, median of ``--repeats`` runs, milliseconds):
+
+* ``registration_ms``: ICP of a second scan onto a one-scan model
+  (:func:`services.bench_fusion.make_case`, a smooth bumpy surface, 1 mm / 0.5 deg off);
+* ``fusion_ms``: the whole fusion step of that scan (normals, registration, fusion);
+* ``patches_ms``, ``grasps_ms``: patches and grasps on a fused box cloud of the same size
+  at 1 mm spacing (:func:`services.bench_grasp.make_box_cloud`), which has opposed faces, so
+  the grasp stage has real work.
+
+Targets (issue): 4k points: registration, patches and grasps each under 15 ms; 40k: each
+under 150 ms; patches no worse than O(n log n). ``--scan`` adds the scanner's 4k-point view
+(target under 20 ms); ``--distributed`` the demo run over Zenoh beside the in-process loop.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+__all__ = ["add_commands", "run_bench"]
+
+TARGETS_MS = {4_000: 15.0, 40_000: 150.0}
+
+
+def run_bench(sizes=(4_000, 40_000, 200_000), repeats: int = 5) -> dict:
+    from services.bench_fusion import make_case, time_fusion, time_registration
+    from services.bench_grasp import make_box_cloud, time_grasps, time_patches
+
+    rows = []
+    for n in sizes:
+        case = make_case(n, "synthetic")
+        reg = time_registration(case.state.points, case.scan_points, case.state.normals,
+                                spacing_m=case.scan.spacing_m,
+                                view_direction=case.scan.view_direction,
+                                scan_normals=case.scan_normals, repeats=repeats)
+        fus = time_fusion(case.state, case.scan, repeats=repeats)
+        pts, dirs = make_box_cloud(n, seed=0)[:2]
+        patches, pf = time_patches(pts, dirs, repeat=repeats)
+        _, gf = time_grasps(patches, pts, repeat=repeats)
+        rows.append({"points": int(len(pts)), "registration_points": int(reg["n_points"]),
+                     "registration_ms": round(reg["ms_median"], 2),
+                     "fusion_ms": round(fus["ms_median"], 2),
+                     "patches_ms": round(pf["ms_median"], 2),
+                     "grasps_ms": round(gf["ms_median"], 2),
+                     "patches": int(pf["patches"]), "pairs_scored": int(gf["pairs_scored"]),
+                     "force_closure": int(gf["force_closure"])})
+    for a, b in zip(rows, rows[1:], strict=False):
+        ratio_n = b["points"] / a["points"]
+        nlogn = ratio_n * math.log(b["points"]) / math.log(a["points"])
+        b["scaling"] = {k: round(b[k] / a[k], 2) if a[k] > 0 else None
+                        for k in ("registration_ms", "fusion_ms", "patches_ms", "grasps_ms")}
+        b["scaling"]["points"] = round(ratio_n, 2)
+        b["scaling"]["n_log_n"] = round(nlogn, 2)
+    return {"sizes": rows}
+
+
+def _print_table(doc: dict) -> None:
+    cols = ("points", "registration_ms", "fusion_ms", "patches_ms", "grasps_ms")
+    print(" ".join(f"{c:>16s}" for c in cols) + "   targets")
+    for r in doc["sizes"]:
+        t = TARGETS_MS.get(min(TARGETS_MS, key=lambda k: abs(k - r["points"])))
+        near = abs(r["points"] - min(TARGETS_MS, key=lambda k: abs(k - r["points"]))) < 0.2 * \
+            r["points"]
+        flag = ""
+        if near:
+            ok = all(r[k] < t for k in ("registration_ms", "patches_ms", "grasps_ms"))
+            flag = f"   < {t:g} ms each: {'met' if ok else 'NOT met'}"
+        print(" ".join(f"{r[c]:>16}" for c in cols) + flag)
+        if "scaling" in r:
+            s = r["scaling"]
+            print(f"{'x' + str(s['points']):>16s} " + " ".join(
+                f"{'x' + str(s[c]):>16s}" for c in cols[1:])
+                + f"   (n log n would be x{s['n_log_n']})")
+    for k in ("scan", "distributed"):
+        if k in doc:
+            print(f"{k}: {json.dumps(doc[k])}")
+
+
+def _cmd_bench(args) -> int:
+    sizes = tuple(int(s) for s in args.sizes)
+    doc = run_bench(sizes, args.repeats)
+    if args.scan:
+        from services.bench_scan import bench_scan
+
+        doc["scan"] = bench_scan()
+    if args.distributed:
+        from services.runtime.demo import bench_distributed
+
+        doc["distributed"] = bench_distributed()
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    else:
+        _print_table(doc)
+    return 0
+
+
+def add_commands(sub) -> None:
+    p = sub.add_parser("bench", help="per-stage timings at about 4k, 40k and 200k points")
+    p.add_argument("--sizes", nargs="+", default=["4000", "40000", "200000"])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--scan", action="store_true", help="also time a 4k-point simulated view")
+    p.add_argument("--distributed", action="store_true",
+                   help="also time the demo run over Zenoh beside the in-process loop")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_cmd_bench)
