@@ -44,7 +44,7 @@ CONDITIONS = {
                 min_el=None, max_el=None,
                 text="real ICP in the loop: pose error 2 mm / 1 deg per axis, n/30 gate active"),
     "hard": dict(sphere="geodesic2", threshold=0.9, mu=0.3, pose_mm=2.0, pose_deg=1.0,
-                 min_el=10.0, max_el=70.0,
+                 min_el=10.0, max_el=70.0, oracle_budget=600,
                  text="hard: geodesic sphere (cells at elevation 10-70 deg), Q >= 0.9, "
                       "mu = 0.3, ICP with pose error"),
     "mu1": dict(sphere="report17", threshold=0.9, mu=1.0, pose_mm=2.0, pose_deg=1.0,
@@ -108,7 +108,8 @@ def run_all(quick: bool, only: list[str] | None, random_seeds: int, oracle_depth
                            "summary": summarise(runs), "seeds": random_seeds}
                 else:
                     doc = evaluate(make_scanner(src, cond, 0), strategy, "all", loop, perc,
-                                   oracle_depth=oracle_depth)
+                                   oracle_depth=oracle_depth,
+                                   oracle_budget=cond.get("oracle_budget", 1500))
                 doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
                 out.setdefault(cname, {}).setdefault(oname, {})[strategy] = doc
                 s = doc["summary"]

@@ -111,7 +111,7 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int = 0,
-             oracle_depth: int = 4, progress: bool = False) -> dict:
+             oracle_depth: int = 4, progress: bool = False, oracle_budget: int = 4000) -> dict:
     """Run the loop from each initial view; return the JSON document of ``nbv evaluate``."""
     import time
 
@@ -130,7 +130,7 @@ def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int =
     for k, row in enumerate(rows):
         if strategy == "oracle":
             res = oracle_search(scanner, row, loop, perception, max_depth=oracle_depth,
-                                run_id=f"oracle-{k}")
+                                node_budget=oracle_budget, run_id=f"oracle-{k}")
             if res.trace is None:
                 v = {"id": int(scanner.view_sphere.ids[row]),
                      "azimuth_deg": float(scanner.view_sphere.azimuth_deg[row]),
@@ -168,7 +168,8 @@ def _cmd_evaluate(args) -> int:
     loop = loop_params_from_args(args)
     perception = perception_from_args(args)
     doc = evaluate(scanner, args.strategy, args.initial, loop, perception, seed=args.seed,
-                   oracle_depth=args.oracle_depth, progress=sys.stderr.isatty())
+                   oracle_depth=args.oracle_depth, progress=sys.stderr.isatty(),
+                   oracle_budget=args.oracle_budget)
     doc["conditions"] = _conditions(args, scanner)
     text = json.dumps(doc, indent=1)
     if args.json:
@@ -214,6 +215,8 @@ def add_commands(sub) -> None:
     p.add_argument("--initial", default="all",
                    help="all (the 8 azimuths at elevation 45), an azimuth in degrees, or id:N")
     p.add_argument("--oracle-depth", type=int, default=4, help="oracle search depth cap (views)")
+    p.add_argument("--oracle-budget", type=int, default=4000,
+                   help="oracle: most perception steps per initial view (then a lower bound)")
     p.add_argument("--json", metavar="FILE", help="write the JSON document to FILE")
     p.set_defaults(func=_cmd_evaluate)
 

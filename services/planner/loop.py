@@ -35,20 +35,25 @@ class SearchTrace:
 
 
 def initial_rows(sphere, spec: str = "all", elevation_deg: float = 45.0) -> list[int]:
-    """Initial views: ``all`` (the 8 azimuths at 45 deg on a 17-cell sphere, else every cell at
-    the initial elevation, else every view), an azimuth in degrees, or ``id:N``."""
-    import numpy as np
+    """Initial views (row indices of ``sphere``).
 
-    if spec == "all":
-        rows = np.flatnonzero(np.isclose(sphere.elevation_deg, elevation_deg))
-        if sphere.name == "report17" or (rows.size and sphere.name != "scanset"):
-            return [int(r) for r in rows]
-        return list(range(len(sphere)))
+    ``all``: for a scan set every scan; otherwise the cells nearest to the 8 azimuths at
+    ``elevation_deg`` (exactly the report's 8 initial views on the 17-cell sphere). An azimuth
+    in degrees picks the cell nearest to it at ``elevation_deg``; ``id:N`` a cell by id.
+    """
+    from common.geometry import direction_from_azel
+
     if spec.startswith("id:"):
         return [sphere.index_of(int(spec[3:]))]
     if sphere.name == "scanset":
-        return [sphere.index_of(int(spec))]
-    return [sphere.index_of((float(spec), elevation_deg))]
+        return list(range(len(sphere))) if spec == "all" else [sphere.index_of(int(spec))]
+    azimuths = [45.0 * k for k in range(8)] if spec == "all" else [float(spec)]
+    rows = []
+    for az in azimuths:
+        r = sphere.nearest(direction_from_azel(az, elevation_deg, degrees=True))
+        if r not in rows:
+            rows.append(r)
+    return rows
 
 
 def run_search(scanner, initial_row: int, strategy, loop: LoopParams = LoopParams(),
