@@ -21,6 +21,10 @@ SERVICE_NAMES = ("scanner", "fusion", "grasp", "planner", "recorder", "router", 
 # Zenoh reserves '*', '$', '?', '#' and a leading '@'; ids with '/' would shift every later chunk.
 _CHUNK = re.compile(r"[A-Za-z0-9_.\-][A-Za-z0-9_.\-:+=]*")
 _WILD = "*"
+#: First chunk -> last chunks of the keys ``<prefix>/<first>/<run>/<last>``; ``None``: any last
+#: chunk (a scan key ends in its view id).
+_PER_RUN = {"scan": None, "fusion": ("cloud", "registration"), "grasp": ("patches", "grasps"),
+            "planner": ("decision", "result", "best")}
 
 
 def check_chunk(value, name: str) -> str:
@@ -75,6 +79,10 @@ class KeySpace:
         """Wildcard over published scans (of one run, or of all runs)."""
         return self._k("scan", _chunk_or_wild(run_id, "run_id"), _WILD)
 
+    def scanner_views(self) -> str:
+        """Queryable on the scanner: its object and view sphere (JSON reply, no payload)."""
+        return self._k("scanner", "views")
+
     # -- fusion -------------------------------------------------------------------------------
     def fused_cloud(self, run_id=_WILD) -> str:
         """``FusedCloud`` after each accepted or rejected scan."""
@@ -95,7 +103,8 @@ class KeySpace:
 
     # -- planner ------------------------------------------------------------------------------
     def run_request(self) -> str:
-        """Queryable on the planner: start a run (payload defined in phase 2)."""
+        """Queryable on the planner: ``RunRequest`` in, the accepted ``RunRequest`` back at once;
+        the ``RunResult`` follows on :meth:`result`."""
         return self._k("planner", "run")
 
     def decision(self, run_id=_WILD) -> str:
@@ -105,6 +114,15 @@ class KeySpace:
     def result(self, run_id=_WILD) -> str:
         """``RunResult``: what the robot controller subscribes to."""
         return self._k("planner", _chunk_or_wild(run_id, "run_id"), "result")
+
+    def best_grasp(self, run_id=_WILD) -> str:
+        """``Grasp``: the run's best grasp, published each time it improves."""
+        return self._k("planner", _chunk_or_wild(run_id, "run_id"), "best")
+
+    # -- recorder -----------------------------------------------------------------------------
+    def recordings(self) -> str:
+        """Queryable on the recorder: its recordings and whether each is closed (JSON)."""
+        return self._k("recorder", "recordings")
 
     # -- errors and liveliness ----------------------------------------------------------------
     def error(self, service=_WILD) -> str:
@@ -152,6 +170,21 @@ class KeySpace:
             raise ValueError(f"scan key: expected {self.prefix}/scan/<run_id>/<view_id:int>, "
                              f"got {key!r}")
         return parts[1], int(parts[2])
+
+    def run_of(self, key: str) -> str | None:
+        """The run id chunk of a per-run key (scan, fusion, grasp, planner), else ``None``.
+
+        ``nbv/scan/r1/3``, ``nbv/fusion/r1/cloud`` and ``nbv/planner/r1/result`` give ``"r1"``;
+        ``nbv/scan/request``, ``nbv/planner/run`` and error or alive keys give ``None``.
+        """
+        try:
+            parts = self._relative(key, "key")
+        except ValueError:
+            return None
+        if len(parts) != 3 or parts[0] not in _PER_RUN:
+            return None
+        last = _PER_RUN[parts[0]]
+        return parts[1] if last is None or parts[2] in last else None
 
     def _relative(self, key: str, what: str) -> list[str]:
         head = self.prefix + "/"

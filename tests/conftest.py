@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from common.data import DATA_ENV, data_dir as _data_dir
+from common.data import DATA_ENV
+from common.data import data_dir as _data_dir
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,4 @@
-"""``nbv bench --json`` prints the stage figures the issue names (small sizes, no timing asserts)."""
+"""``nbv bench --json`` prints the stage figures the issue names (small sizes, no timings)."""
 
 from __future__ import annotations
 

@@ -13,7 +13,6 @@ import pytest
 from helpers_zenoh import (
     ENTRY,
     REPO,
-    Proc,
     child_env,
     client_config,
     free_port,
@@ -130,7 +129,9 @@ def test_a_service_stops_within_2_s_of_a_signal(stack, sig):
                5, what="its liveliness token to go")
 
 
-def test_serving_a_service_that_is_not_written_yet_fails_clearly():
-    proc = Proc(["serve", "planner", "--connect", loopback(free_port())])
-    assert proc.popen.wait(30) == 2
-    assert "services.planner.main does not exist" in proc.stderr_text()
+def test_serving_a_service_whose_module_is_missing_fails_clearly(monkeypatch):
+    from services.runtime import cli as rcli
+
+    monkeypatch.setitem(rcli.SERVICES, "ghost", "services.ghost.main:main")
+    with pytest.raises(ValueError, match="services.ghost.main does not exist"):
+        rcli.resolve_service("ghost")

@@ -79,11 +79,16 @@ def loop_params(req: RunRequest):
 
 
 def initial_row(sphere, req: RunRequest) -> int:
-    """Row of the first view: ``initial_view_id`` when >= 0, else (azimuth, elevation)."""
+    """Row of the first view: the cell ``initial_view_id`` when >= 0, else the cell nearest
+    to (``initial_azimuth_deg``, ``initial_elevation_deg``) -- as ``initial_rows`` picks for
+    ``nbv evaluate --initial AZ``."""
+    from common.geometry import direction_from_azel
+
+    if req.initial_view_id < 0:
+        return sphere.nearest(direction_from_azel(req.initial_azimuth_deg,
+                                                  req.initial_elevation_deg, degrees=True))
     try:
-        if req.initial_view_id >= 0:
-            return sphere.index_of(int(req.initial_view_id))
-        return sphere.index_of((req.initial_azimuth_deg, req.initial_elevation_deg))
+        return sphere.index_of(int(req.initial_view_id))
     except KeyError as exc:
         raise RunFailed(f"initial view: {exc.args[0]}") from exc
 

@@ -78,4 +78,5 @@ def grasp_set_message(run_id: str, n_views: int, n_points: int, n_patches: int, 
                       pairs_scored=int(evaluation.pairs_scored),
                       force_closure=int(evaluation.force_closure),
                       grasps=list(to_messages(evaluation, top_k)),
-                      centroid=np.asarray(evaluation.centroid, np.float64), stamp=m.now())
+                      centroid=np.asarray(evaluation.centroid, np.float64),
+                      max_radius_m=float(evaluation.m), stamp=m.now())

@@ -1,4 +1,5 @@
-"""Service commands: ``nbv serve``, ``nbv router``, ``nbv up``, ``nbv status``.
+"""Service commands: ``nbv serve``, ``nbv router``, ``nbv up``, ``nbv status``, ``nbv demo``,
+``nbv watch``.
 
 Also runnable alone (``python -m services.runtime.cli ...``), which needs none of the other
 command modules. Heavy imports (zenoh) happen inside the handlers.
@@ -70,6 +71,19 @@ def _up(args: argparse.Namespace) -> int:
     return run_up(config, names, SERVICES, as_json=args.json, log_level=args.log_level)
 
 
+def _demo(args: argparse.Namespace) -> int:
+    from services.runtime.demo import run_demo
+    from services.runtime.service import configure_logging
+
+    configure_logging(args.log_level, "demo")
+    return run_demo(args)
+
+
+def _watch(args: argparse.Namespace) -> int:
+    from services.runtime.demo import watch
+    return watch(args)
+
+
 def _with_endpoint(config, endpoint: str):
     from dataclasses import replace
 
@@ -78,7 +92,8 @@ def _with_endpoint(config, endpoint: str):
 
 
 def add_commands(subparsers) -> None:
-    """Register ``serve``, ``router``, ``up`` and ``status`` on the ``nbv`` parser."""
+    """Register ``serve``, ``router``, ``up``, ``status``, ``demo`` and ``watch``."""
+    from services.runtime.demo import add_demo_args, add_watch_args
     from services.runtime.router import add_router_args
     from services.runtime.status import add_status_args
 
@@ -117,6 +132,21 @@ def add_commands(subparsers) -> None:
                               description="List live services (liveliness tokens).")
     add_status_args(p)
     p.set_defaults(func=_status)
+
+    p = subparsers.add_parser(
+        "demo", help="start everything, find a grasp on the block, print it, stop",
+        description="Start the router and the five services on a free loopback port, run one "
+                    "grasp search, print the grasp as a gripper pose and the recording path, "
+                    "and stop every process. Exit 0 when a grasp was found.")
+    add_demo_args(p)
+    p.set_defaults(func=_demo)
+
+    p = subparsers.add_parser(
+        "watch", help="print each improved best grasp and the final one (robot side)",
+        description="Subscribe to best grasps and results; print each as a gripper pose; exit "
+                    "after the first final result (0 if it found a grasp) or on Ctrl-C.")
+    add_watch_args(p)
+    p.set_defaults(func=_watch)
 
 
 def main(argv: list[str] | None = None) -> int:

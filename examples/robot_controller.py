@@ -1,0 +1,68 @@
+"""A robot controller's side of nbv-grasp: listen for grasps, turn them into gripper poses.
+
+Run it next to the services (``nbv up`` or ``nbv demo --listen tcp/127.0.0.1:7447``)::
+
+    python examples/robot_controller.py --connect tcp/127.0.0.1:7447
+
+It subscribes to two keys (``docs/messages.md``):
+
+* ``nbv/planner/<run>/best`` (``Grasp``): the best grasp so far, each time it improves; a
+  robot could start moving towards it;
+* ``nbv/planner/<run>/result`` (``RunResult``): the final answer; the robot grasps, and this
+  script exits (code 0 when a grasp was found).
+
+Replace ``move_gripper`` with your robot's motion call. Units are metres, world frame (z up,
+table at z = 0).
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+
+from common.keys import KeySpace
+from common.messages import Grasp, RunResult
+from common.transport import open_session, subscribe
+from common.zenoh_config import add_connection_args, config_from_args
+from services.runtime.demo import gripper_pose
+
+
+def move_gripper(grasp: Grasp, final: bool) -> None:
+    """Where a real controller would command the arm; here we print the target pose."""
+    pose = gripper_pose(grasp)  # position, approach, closing (unit vectors), width, T_world_gripper
+    x, y, z = (1e3 * c for c in pose["position"])
+    print(f"{'FINAL' if final else 'improved'} grasp, quality {grasp.quality:.3f}: "
+          f"position ({x:.1f}, {y:.1f}, {z:.1f}) mm, "
+          f"approach {[round(c, 3) for c in pose['approach']]}, "
+          f"closing {[round(c, 3) for c in pose['closing']]}, "
+          f"open to {1e3 * pose['width']:.1f} mm", flush=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_connection_args(parser)  # --connect, --listen, --mode, ... (loopback router by default)
+    parser.add_argument("--prefix", default="nbv")
+    parser.add_argument("--run", default="*", help="one run id, or any run (default)")
+    args = parser.parse_args(argv)
+    keys = KeySpace(args.prefix)
+
+    results: queue.Queue = queue.Queue()
+    with open_session(config_from_args(args), wait_connected_s=10.0) as session, \
+            subscribe(session, keys.best_grasp(args.run), lambda g: move_gripper(g, False),
+                      Grasp), \
+            subscribe(session, keys.result(args.run), results.put, RunResult):
+        print(f"waiting for grasps on {keys.best_grasp(args.run)}", file=sys.stderr, flush=True)
+        try:
+            result = results.get()  # blocks until the planner publishes a final result
+        except KeyboardInterrupt:
+            return 130
+    if result.grasp is None:
+        print(f"run {result.run_id}: no grasp ({result.reason})", flush=True)
+        return 1
+    move_gripper(result.grasp, final=True)
+    return 0 if result.success else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

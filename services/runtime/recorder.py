@@ -1,0 +1,396 @@
+"""``nbv serve recorder``: everything on the bus into one Rerun recording per run.
+
+* subscribes ``<prefix>/**`` and logs each message with :mod:`common.rerun_log` into
+  ``<out-dir>/<run_id>/recording.rrd`` (recording id = run id, application ``nbv``): scans in
+  the world frame coloured by view (moved to their registered pose once fusion accepts them),
+  the fused cloud, patches, candidate and best grasps, votes on the view sphere, the chosen
+  view, registration figures, stage timings, and a text log of every decision and error;
+* closes (flushes) a run's recording when its ``RunResult`` arrives;
+* queryable ``<prefix>/recorder/recordings``: JSON ``{out_dir, runs: {run_id: {path, closed,
+  messages, scans}}}``, so a client (``nbv demo``) knows when the ``.rrd`` is complete.
+
+Stage timings are wall-clock differences between message stamps (one host, one clock):
+``timing/fusion_ms`` scan captured -> fused cloud published, ``timing/grasp_ms`` cloud ->
+grasps published, ``timing/view_ms`` scan captured -> decision published;
+``timing/registration_ms`` is fusion's own measurement.
+
+``--spawn`` streams to a native viewer, ``--connect-url`` to a running one, ``--serve-web``
+starts ``rerun --serve-web`` on loopback and streams every run to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from common import messages as m
+from services.runtime.service import ServiceContext, service_main
+
+__all__ = ["main", "setup", "RecorderState", "fetch_recordings", "wait_recording_closed"]
+
+log = logging.getLogger("nbv.recorder")
+
+#: Recordings kept open at once; the oldest is closed beyond this (a run whose result is lost).
+MAX_OPEN = 8
+#: Closed runs listed by the status queryable.
+MAX_LISTED = 100
+
+
+@dataclass
+class RunRecording:
+    """One run's recording and what is needed to place later messages."""
+
+    run_id: str
+    path: Path
+    rec: object
+    scans: dict = field(default_factory=dict)  # view_id -> (view index, Scan)
+    messages: int = 0
+    closed: bool = False
+    scan_stamp: float | None = None
+    cloud_stamp: float | None = None
+    grasps_stamp: float | None = None
+
+
+class RecorderState:
+    """Routes decoded messages into per-run recordings (no zenoh here: testable alone).
+
+    Parameters
+    ----------
+    out_dir : path
+        Recordings go to ``<out_dir>/<run_id>/recording.rrd``.
+    keys : KeySpace
+    spawn, connect_url
+        Passed to :func:`common.rerun_log.open_recording` for every run.
+    """
+
+    def __init__(self, out_dir, keys, spawn: bool = False, connect_url: str | None = None):
+        self.out_dir = Path(out_dir).resolve()
+        self.keys, self.spawn, self.connect_url = keys, spawn, connect_url
+        self.runs: OrderedDict[str, RunRecording] = OrderedDict()
+        self._lock = threading.Lock()
+
+    # -- bookkeeping ----------------------------------------------------------------------
+    def _open(self, run_id: str) -> RunRecording | None:
+        from common import rerun_log as rl
+
+        run = self.runs.get(run_id)
+        if run is not None:
+            return None if run.closed else run
+        path = self.out_dir / run_id / "recording.rrd"
+        rec = rl.open_recording(path, application_id="nbv", recording_id=run_id,
+                                spawn=self.spawn, connect_url=self.connect_url)
+        run = RunRecording(run_id, path, rec)
+        with self._lock:
+            self.runs[run_id] = run
+            open_runs = [r for r in self.runs.values() if not r.closed]
+        log.info("run %s: recording to %s", run_id, path)
+        if len(open_runs) > MAX_OPEN:
+            self._close(open_runs[0], "too many open recordings; closing the oldest")
+        return run
+
+    def _close(self, run: RunRecording, note: str | None = None) -> None:
+        from common import rerun_log as rl
+
+        if note:
+            rl.log_text(run.rec, note, "WARN")
+        try:
+            rl.close_recording(run.rec)
+        except RuntimeError as exc:  # a viewer sink that never connected; the file is written
+            log.warning("run %s: %s", run.run_id, exc)
+        with self._lock:
+            run.closed, run.scans = True, {}
+            closed = [k for k, r in self.runs.items() if r.closed]
+            for k in closed[:max(0, len(closed) - MAX_LISTED)]:
+                del self.runs[k]
+        log.info("run %s: recording closed (%d messages)", run.run_id, run.messages)
+
+    def close_all(self) -> None:
+        for run in [r for r in self.runs.values() if not r.closed]:
+            self._close(run, "recorder stopped before the run ended")
+
+    def status(self) -> dict:
+        with self._lock:
+            return {"out_dir": str(self.out_dir),
+                    "runs": {k: {"path": str(r.path), "closed": r.closed,
+                                 "messages": r.messages, "scans": len(r.scans)}
+                             for k, r in self.runs.items()}}
+
+    # -- dispatch -------------------------------------------------------------------------
+    def run_id_of(self, key: str, msg) -> str | None:
+        if isinstance(msg, m.ErrorReport):
+            return self.keys.run_of(msg.key)
+        run_id = getattr(msg, "run_id", None)
+        return run_id if isinstance(run_id, str) else self.keys.run_of(key)
+
+    def handle(self, key: str, msg) -> None:
+        """Log one message that arrived on ``key``."""
+        from common import rerun_log as rl
+
+        if isinstance(msg, m.ScanRequest):
+            return  # the echo test service's traffic: nothing to draw
+        if isinstance(msg, m.ErrorReport) and msg.service == "recorder":
+            return  # already on stderr; logging it could fail the same way again
+        run_id = self.run_id_of(key, msg)
+        if isinstance(msg, m.ErrorReport) and run_id not in self.runs:
+            # about no run, or a run never seen (junk on a scan key): not worth a recording
+            log.warning("%s on %s: %s", msg.service, msg.key, msg.error)
+            return
+        if run_id is None:
+            return
+        run = self._open(run_id)
+        if run is None:
+            log.debug("run %s: %s after its result; not recorded", run_id, type(msg).__name__)
+            return
+        run.messages += 1
+        rec = run.rec
+        if isinstance(msg, m.Scan):
+            k = len(run.scans)
+            run.scans[msg.view_id] = (k, msg)
+            run.scan_stamp = msg.stamp
+            rl.log_scan(rec, msg, k)
+        elif isinstance(msg, m.RegistrationReport):
+            k, scan = run.scans.get(msg.view_id, (None, None))
+            if msg.accepted and scan is not None:
+                rl.log_scan(rec, scan, k, T_world_sensor=msg.T_world_sensor)
+            rl.log_registration(rec, msg, k)
+        elif isinstance(msg, m.FusedCloud):
+            rl.log_fused(rec, msg)
+            run.cloud_stamp = msg.stamp
+            _timing(rec, "fusion", run.scan_stamp, msg.stamp)
+        elif isinstance(msg, m.Patches):
+            rl.log_patches(rec, msg)
+        elif isinstance(msg, m.GraspSet):
+            rl.log_grasps(rec, msg)
+            run.grasps_stamp = msg.stamp
+            _timing(rec, "grasp", run.cloud_stamp, msg.stamp)
+        elif isinstance(msg, m.ViewDecision):
+            if msg.cell_directions is not None:
+                rl.log_decision(rec, msg, msg.cell_directions)
+            else:
+                rl.log_text(rec, f"step {msg.step}: chose {msg.chosen_id}; {msg.reason}")
+            _timing(rec, "view", run.scan_stamp, msg.stamp)
+        elif isinstance(msg, m.Grasp):
+            rl.log_text(rec, f"best grasp so far: quality {msg.quality:.3f} (Qf "
+                             f"{msg.q_friction:.3f}, Qd {msg.q_distance:.3f}), width "
+                             f"{1e3 * msg.width:.1f} mm")
+        elif isinstance(msg, m.ErrorReport):
+            rl.log_error(rec, msg)
+        elif isinstance(msg, m.RunResult):
+            rl.log_result(rec, msg)
+            self._close(run)
+        else:
+            rl.log_text(rec, f"{key}: a {type(msg).__name__} (not drawn)", "DEBUG")
+
+
+def _timing(rec, stage: str, start: float | None, end: float) -> None:
+    from common import rerun_log as rl
+
+    if start and end and end >= start:
+        rl.log_timing(rec, stage, end - start)
+
+
+class _KeyedSubscription:
+    """Like :func:`common.transport.subscribe`, but the handler also gets the sample's key
+    (a ``RegistrationReport`` names its run only there)."""
+
+    def __init__(self, ctx: ServiceContext, key_expr: str, handler, capacity: int = 256):
+        import zenoh
+
+        self.ctx, self.handler = ctx, handler
+        self._sub = ctx.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        self._thread = threading.Thread(target=self._run, name=f"sub {key_expr}", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        import zenoh
+
+        from common.codec import DecodeError, decode
+        from common.transport import publish
+
+        for sample in self._sub.handler:
+            if sample.kind != zenoh.SampleKind.PUT:
+                continue
+            key = str(sample.key_expr)
+            try:
+                msg = decode(sample.payload.to_bytes())
+                self.handler(key, msg)
+                continue
+            except DecodeError as exc:
+                text = f"rejected a sample: {exc}"
+            except Exception as exc:  # one message that cannot be drawn must not stop the rest
+                log.exception("%s: could not record", key)
+                text = f"could not record a sample: {type(exc).__name__}: {exc}"
+            log.warning("%s: %s", key, text)
+            try:
+                publish(self.ctx.session, self.ctx.error_key,
+                        m.ErrorReport(service=self.ctx.name, key=key, error=text, stamp=m.now()))
+            except Exception as exc:  # reporting must never end the loop
+                log.error("could not publish an ErrorReport: %s", exc)
+
+    def close(self, timeout_s: float = 0.5) -> None:
+        self._sub.undeclare()
+        self._thread.join(timeout_s)
+
+
+# -- clients ----------------------------------------------------------------------------------
+def fetch_recordings(session, keys, timeout_s: float = 2.0) -> dict:
+    """The recorder's status document; ``TransportError`` if no recorder answers."""
+    from common.transport import NoResponderError, RequestTimeoutError, TransportError
+
+    key = keys.recordings()
+    errors = []
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is None:
+            errors.append(reply.err.payload.to_bytes().decode("utf-8", errors="replace"))
+            continue
+        try:
+            return json.loads(reply.ok.payload.to_bytes())
+        except ValueError as exc:
+            raise TransportError(f"{key}: expected a JSON status, got {exc}") from exc
+    if errors and errors != ["Timeout"]:
+        raise TransportError(f"{key}: the recorder replied with an error: {errors[0]}")
+    if errors:
+        raise RequestTimeoutError(key, timeout_s)
+    raise NoResponderError(key)
+
+
+def wait_recording_closed(session, keys, run_id: str, timeout_s: float = 15.0,
+                          stop=None) -> str:
+    """Path of ``run_id``'s ``.rrd`` once the recorder has closed it.
+
+    Raises
+    ------
+    TimeoutError
+        Not closed within ``timeout_s`` (the text says whether the recorder knew the run).
+    common.transport.TransportError
+        No recorder answered at all.
+    """
+    from common.transport import RequestTimeoutError
+
+    deadline = time.monotonic() + timeout_s
+    seen = None
+    while True:
+        try:
+            seen = fetch_recordings(session, keys, min(2.0, timeout_s)).get("runs", {}).get(run_id)
+        except RequestTimeoutError:
+            seen = None
+        if seen and seen.get("closed"):
+            return seen["path"]
+        if time.monotonic() >= deadline or (stop is not None and stop()):
+            state = "was never recorded" if seen is None else f"still open at {seen['path']}"
+            raise TimeoutError(f"recorder: expected run {run_id}'s recording to be closed "
+                               f"within {timeout_s:g} s; it {state}")
+        time.sleep(0.05)
+
+
+# -- the service ------------------------------------------------------------------------------
+def add_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("recorder")
+    g.add_argument("--out-dir", default="runs", metavar="DIR",
+                   help="recordings go to DIR/<run_id>/recording.rrd (runs)")
+    g.add_argument("--spawn", action="store_true", help="also stream to a native Rerun viewer")
+    g.add_argument("--connect-url", default=None, metavar="URL",
+                   help="also stream to a running viewer, e.g. "
+                        "rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--serve-web", action="store_true",
+                   help="start `rerun --serve-web` on 127.0.0.1 and stream every run to it")
+    g.add_argument("--grpc-port", type=int, default=9876, help="--serve-web gRPC port (9876)")
+    g.add_argument("--web-port", type=int, default=9090, help="--serve-web HTTP port (9090)")
+    g.add_argument("--nice", type=int, default=10, metavar="N",
+                   help="lower the recorder's CPU priority by N (10; 0 keeps it)")
+
+
+def _accepting(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+def _rerun_binary() -> str:
+    """The rerun viewer binary itself: the ``rerun`` console script is a Python wrapper that
+    runs it as ITS child, so signalling the wrapper would leave the viewer behind."""
+    try:
+        import rerun_cli
+    except ImportError:
+        rerun_cli = None
+    if rerun_cli is not None and (Path(rerun_cli.__file__).parent / "rerun").is_file():
+        return str(Path(rerun_cli.__file__).parent / "rerun")
+    exe = shutil.which("rerun")
+    if exe is None:
+        raise ValueError("--serve-web: expected the `rerun` CLI (rerun-sdk) on PATH, found none")
+    return exe
+
+
+def _start_web_viewer(ctx: ServiceContext, grpc_port: int, web_port: int) -> str:
+    """Start ``rerun --serve-web`` on loopback; return the gRPC URL to stream to."""
+    exe = _rerun_binary()
+    proc = subprocess.Popen([exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
+                             "--web-viewer-port", str(web_port)], stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL)
+
+    def stop() -> None:
+        proc.terminate()
+        try:
+            proc.wait(0.5)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+    ctx._closers.append(stop)
+    deadline = time.monotonic() + 10.0
+    while not _accepting(grpc_port):
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise ValueError(f"--serve-web: expected rerun to listen on 127.0.0.1:{grpc_port}, "
+                             f"it {'exited' if proc.poll() is not None else 'did not in 10 s'}")
+        time.sleep(0.05)
+    url = f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+    print(f"rerun web viewer: http://127.0.0.1:{web_port}/?url={url}", file=sys.stderr,
+          flush=True)
+    return url
+
+
+def setup(ctx: ServiceContext) -> None:
+    import zenoh
+
+    a = ctx.args
+    if a.nice:
+        # Recording is off the critical path: on a busy host it yields the cores to the loop.
+        os.nice(a.nice)
+    if a.serve_web and a.connect_url:
+        raise ValueError("--serve-web and --connect-url: expected one of them, got both")
+    url = _start_web_viewer(ctx, a.grpc_port, a.web_port) if a.serve_web else a.connect_url
+    state = RecorderState(a.out_dir, ctx.keys, spawn=a.spawn, connect_url=url)
+    ctx._closers.append(state.close_all)
+    sub = _KeyedSubscription(ctx, ctx.keys.everything(), state.handle)
+    ctx._closers.append(sub.close)
+    key = ctx.keys.recordings()
+
+    def answer(query) -> None:
+        with query:
+            query.reply(key, json.dumps(state.status()).encode(),
+                        encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    # Declared after the subscriber: a client that gets an answer knows it is being recorded.
+    queryable = ctx.session.declare_queryable(key, answer)
+    ctx._closers.append(queryable.undeclare)
+    ctx.log.info("recording every run under %s", state.out_dir)
+
+
+main = service_main("recorder", setup, add_args=add_args,
+                    description="Record every message into one Rerun .rrd per run.")
+
+if __name__ == "__main__":
+    raise SystemExit(main())

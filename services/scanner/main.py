@@ -1,0 +1,135 @@
+"""``nbv serve scanner``: one object in front of a simulated scanner, behind Zenoh.
+
+Like a real scanner on a robot arm, the service holds one object (``--object SRC`` and the
+sensor flags of :func:`services.scanner.cli.add_object_args`) and serves
+
+* queryable ``<prefix>/scan/request``: a ``ScanRequest`` in; the ``Scan`` is PUBLISHED on
+  ``<prefix>/scan/<run>/<view>`` (fusion and the recorder read it there) and also sent back
+  as the reply. An unknown view, an object other than the one held, or a run id that is not
+  one key chunk is answered with ``reply_err`` naming what was expected;
+* queryable ``<prefix>/scanner/views``: JSON ``{object, sphere, spacing_deg, ids,
+  azimuth_deg, elevation_deg, directions, names}``, the view sphere the planner plans on.
+  Floats travel as Python's shortest round-trip repr, so the planner's sphere is bit-identical
+  to ``Scanner.view_sphere``.
+
+The noise seed is the service's own ``--seed``: ``ScanRequest.seed`` is carried for the
+record only (a real scanner's noise cannot be chosen either).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from common.messages import Scan, ScanRequest
+from services.runtime.service import ServiceContext, service_main
+
+__all__ = ["main", "setup", "views_document", "sphere_from_document", "fetch_views"]
+
+
+def views_document(scanner) -> dict:
+    """The JSON document of ``<prefix>/scanner/views`` for a :class:`Scanner`."""
+    sph = scanner.view_sphere
+    names = [v.get("name", "") for v in scanner.views()]
+    return {"object": scanner.name, "sphere": sph.name, "spacing_deg": float(sph.spacing_deg),
+            "ids": [int(i) for i in sph.ids], "azimuth_deg": sph.azimuth_deg.tolist(),
+            "elevation_deg": sph.elevation_deg.tolist(), "directions": sph.directions.tolist(),
+            "names": names}
+
+
+def sphere_from_document(doc: dict):
+    """``(object_name, ViewSphere)`` from a :func:`views_document`; ``ValueError`` if malformed."""
+    from common.viewsphere import ViewSphere
+
+    try:
+        ids = np.asarray(doc["ids"], dtype=np.int64)
+        az = np.asarray(doc["azimuth_deg"], dtype=np.float64)
+        el = np.asarray(doc["elevation_deg"], dtype=np.float64)
+        d = np.asarray(doc["directions"], dtype=np.float64).reshape(-1, 3)
+        sphere = ViewSphere(str(doc["sphere"]), ids, az, el, d, float(doc["spacing_deg"]))
+        name = str(doc["object"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"scanner views: expected {{object, sphere, spacing_deg, ids, "
+                         f"azimuth_deg, elevation_deg, directions}}, got {exc!r}") from exc
+    n = ids.shape[0]
+    if n == 0 or az.shape != (n,) or el.shape != (n,) or d.shape != (n, 3):
+        raise ValueError(f"scanner views: expected n >= 1 ids with n azimuths, elevations and "
+                         f"(n, 3) directions, got {n}, {az.shape}, {el.shape}, {d.shape}")
+    return name, sphere
+
+
+def fetch_views(session, keys, timeout_s: float = 5.0):
+    """Ask the scanner for ``(object_name, ViewSphere)``.
+
+    Raises
+    ------
+    common.transport.TransportError
+        No scanner answered (``NoResponderError``), none in time (``RequestTimeoutError``),
+        or the reply was not the JSON document.
+    """
+    from common.transport import NoResponderError, RequestTimeoutError, TransportError
+
+    key = keys.scanner_views()
+    errors = []
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is None:
+            errors.append(reply.err.payload.to_bytes().decode("utf-8", errors="replace"))
+            continue
+        try:
+            return sphere_from_document(json.loads(reply.ok.payload.to_bytes()))
+        except ValueError as exc:  # json.JSONDecodeError is a ValueError
+            raise TransportError(f"{key}: the reply could not be used: {exc}") from exc
+    if errors and errors != ["Timeout"]:
+        raise TransportError(f"{key}: the scanner replied with an error: {errors[0]}")
+    if errors:
+        raise RequestTimeoutError(key, timeout_s)
+    raise NoResponderError(key)
+
+
+def add_args(parser: argparse.ArgumentParser) -> None:
+    from services.scanner.cli import add_object_args
+    add_object_args(parser)
+
+
+def setup(ctx: ServiceContext) -> None:
+    import zenoh
+
+    from services.scanner.cli import scanner_from_args
+
+    try:
+        scanner = scanner_from_args(ctx.args)
+    except (FileNotFoundError, KeyError) as exc:
+        raise ValueError(f"--object {ctx.args.object}: {exc}") from exc
+    views = json.dumps(views_document(scanner)).encode()
+    key_views = ctx.keys.scanner_views()
+
+    def capture(req: ScanRequest) -> Scan:
+        if req.object and req.object != scanner.name:
+            raise ValueError(f"expected a request for {scanner.name!r} (the object this "
+                             f"scanner holds), got {req.object!r}")
+        view = req.view_id if req.view_id >= 0 else (req.azimuth_deg, req.elevation_deg)
+        scan = scanner.capture(view, run_id=req.run_id)
+        # Publish before replying: fusion must have the scan however fast the planner moves on.
+        ctx.publish(ctx.keys.scan(scan.run_id, scan.view_id), scan)
+        ctx.log.debug("run %s: view %d, %d points", scan.run_id, scan.view_id, len(scan.points))
+        return scan
+
+    def answer_views(query) -> None:
+        with query:
+            query.reply(key_views, views, encoding=zenoh.Encoding.APPLICATION_JSON)
+
+    ctx.serve(ctx.keys.scan_request(), capture, ScanRequest)
+    queryable = ctx.session.declare_queryable(key_views, answer_views)
+    ctx._closers.append(queryable.undeclare)
+    ctx.log.info("holding %s: %d views on sphere %s, seed %d", scanner.name,
+                 len(scanner.view_sphere), scanner.view_sphere.name, scanner.seed)
+
+
+main = service_main("scanner", setup, add_args=add_args,
+                    description="Serve scans of one object: ScanRequest in, Scan published on "
+                                "<prefix>/scan/<run>/<view> and replied.")
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,209 @@
+"""`nbv up` with the router, the four services and the recorder as real processes on a free
+loopback port (multicast off): a grasp search on the block, its .rrd, the robot controller,
+bad input, equality with the in-process loop, and SIGTERM stopping everything within 2 s."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from helpers_zenoh import REPO, Proc, child_env, client_config, free_port, loopback, pid_running
+
+from common.keys import KeySpace
+from common.messages import ErrorReport, RunRequest, Scan
+from common.transport import open_session, publish, subscribe
+from services.runtime.demo import gripper_pose, request_run, wait_ready
+from services.runtime.recorder import wait_recording_closed
+
+pytestmark = pytest.mark.integration
+
+K = KeySpace()
+SEED = 3
+PIPELINE = {"router", "scanner", "fusion", "grasp", "planner", "recorder"}
+
+
+def assert_same_search(result, ref, tol: float = 1e-12) -> None:
+    """Same views (ids, verdicts, rules, reasons, patch counts), same grasp and qualities.
+
+    Floats are compared to ``tol``, not bit for bit: the cores themselves are not
+    bit-reproducible (two in-process runs of the stone search in one process differ by up to
+    1.3e-15 in Q, from floating-point summation order in numpy and open3d).
+    """
+    assert [{k: v for k, v in d.items() if not isinstance(v, float)} for d in result.views] == \
+        [{k: v for k, v in d.items() if not isinstance(v, float)} for d in ref.views]
+    for got, want in zip(result.views, ref.views, strict=True):
+        for k, v in want.items():
+            if isinstance(v, float):
+                assert abs(got[k] - v) <= tol, (k, got[k], v)
+    np.testing.assert_allclose(result.quality_after, ref.quality_after, rtol=0, atol=tol)
+    assert (result.success, result.reason) == (ref.success, ref.reason)
+    np.testing.assert_allclose(result.grasp.p1, ref.grasp.p1, rtol=0, atol=tol)
+    np.testing.assert_allclose(result.grasp.p2, ref.grasp.p2, rtol=0, atol=tol)
+    assert abs(result.grasp.quality - ref.grasp.quality) <= tol
+
+
+def in_process(initial_az: float):
+    """The same search by `services.planner.loop.run_search`, with the same scanner flags."""
+    from services.planner.loop import run_search
+    from services.planner.pipeline import PerceptionParams
+    from services.planner.planner import LoopParams, make_strategy
+    from services.scanner.cli import scanner_from_args
+
+    scanner = scanner_from_args(argparse.Namespace(object="block", seed=SEED))
+    row = scanner.view_sphere.index_of((initial_az, 45.0))
+    return run_search(scanner, row, make_strategy("seed", LoopParams()), LoopParams(),
+                      PerceptionParams()).result
+
+
+def search(session, run_id: str, initial_az: float):
+    result = request_run(session, K, RunRequest(run_id, initial_azimuth_deg=initial_az,
+                                                seed=SEED), timeout_s=60)
+    return result, wait_recording_closed(session, K, run_id, 20)
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("stack")
+    ep = loopback(free_port())
+    config = tmp / "up.toml"
+    config.write_text(f'[router]\nendpoint = "{ep}"\n'
+                      f'[services.scanner]\nargs = ["--object", "block", "--seed", "{SEED}"]\n'
+                      f'[services.recorder]\nargs = ["--out-dir", "{tmp / "runs"}"]\n')
+    up = Proc(["up", "--config", str(config), "--json", "--log-level", "WARNING"],
+              stdout=subprocess.PIPE)
+    controller = None
+    with up:
+        line = up.popen.stdout.readline()
+        assert line, f"nbv up printed nothing: {up.stderr_text()}"
+        pids = {c["name"]: c["pid"] for c in json.loads(line)["children"]}
+        assert set(pids) == PIPELINE
+        with open_session(client_config(ep), wait_connected_s=10) as session:
+            wait_ready(session, K, 60)
+            controller = subprocess.Popen(
+                [sys.executable, str(REPO / "examples" / "robot_controller.py"), "--connect", ep],
+                cwd=REPO, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                text=True)
+            watcher = subprocess.Popen(
+                [sys.executable, "-m", "services.cli", "watch", "--connect", ep, "--json",
+                 "--run", "stack-az0", "--timeout", "60"], cwd=REPO, env=child_env(),
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            assert "waiting for grasps" in controller.stderr.readline()
+            assert "waiting for grasps" in watcher.stderr.readline()
+            result, rrd = search(session, "stack-az0", 0.0)
+            try:
+                yield {"up": up, "pids": pids, "session": session, "result": result,
+                       "rrd": rrd, "controller": controller, "watcher": watcher,
+                       "endpoint": ep}
+            finally:
+                for p in (controller, watcher):
+                    if p.poll() is None:
+                        p.kill()
+                    p.wait()
+
+
+def test_the_search_finds_a_grasp_on_the_block(stack):
+    r = stack["result"]
+    assert r.success, r.reason
+    assert r.object == "block" and r.views[0]["id"] == 1  # az 0, el 45
+    assert r.grasp.quality >= 0.75 and r.quality_after[-1] == r.grasp.quality
+    assert 0.0 < r.grasp.width < 0.14
+
+
+def test_the_recording_holds_scans_cloud_patches_grasps_and_votes(stack):
+    from rerun.chunk import RrdReader
+
+    r = stack["result"]
+    paths: dict = {}
+    for chunk in RrdReader(stack["rrd"]).stream():
+        paths.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    expected = {f"/world/scans/view_{k}" for k in range(len(r.views))} | {
+        "/world/fused", "/world/patches", "/world/grasps/candidates", "/world/grasps/best",
+        "/world/view_sphere", "/world/sensor", "/registration/correspondences",
+        "/timing/registration_ms", "/timing/fusion_ms", "/timing/grasp_ms",
+        "/grasp/best_quality", "/result/quality_after", "/log"}
+    assert not expected - set(paths), sorted(expected - set(paths))
+    assert f"/world/scans/view_{len(r.views)}" not in paths
+    texts = [t[0] for b in paths["/log"] for t in b.column("TextLog:text").to_pylist()]
+    # one line per registration, one per view decision (all but the last view), one result
+    assert sum(t.startswith("view ") and ": registration " in t for t in texts) == len(r.views)
+    assert sum(t.startswith("step ") for t in texts) == len(r.views) - 1
+    assert any(f"found a grasp after {len(r.views)} views" in t for t in texts)
+    votes = [v for b in paths["/world/view_sphere"]
+             for v in b.column("Points3D:positions").to_pylist()]
+    assert len(votes) == len(r.views) - 1 and all(len(v) == 17 for v in votes)
+
+
+def test_the_robot_controller_receives_the_final_grasp(stack):
+    controller, r = stack["controller"], stack["result"]
+    out, err = controller.communicate(timeout=10)
+    assert controller.returncode == 0, err
+    lines = out.strip().splitlines()
+    assert any(line.startswith("improved grasp") for line in lines[:-1])
+    x, y, z = (1e3 * c for c in gripper_pose(r.grasp)["position"])
+    assert lines[-1].startswith(f"FINAL grasp, quality {r.grasp.quality:.3f}: position "
+                                f"({x:.1f}, {y:.1f}, {z:.1f}) mm")
+
+
+def test_nbv_watch_prints_improved_grasps_then_the_final_one(stack):
+    watcher, r = stack["watcher"], stack["result"]
+    out, err = watcher.communicate(timeout=10)
+    assert watcher.returncode == 0, err
+    docs = [json.loads(line) for line in out.splitlines()]
+    assert [d["kind"] for d in docs[:-1]] == ["improved"] * (len(docs) - 1) and len(docs) >= 2
+    final = docs[-1]
+    assert (final["kind"], final["run_id"], final["success"], final["views"]) == \
+        ("final", "stack-az0", True, len(r.views))
+    assert final["grasp"]["quality"] == r.grasp.quality
+    assert final["grasp"]["position"] == gripper_pose(r.grasp)["position"]
+    improved = [d["grasp"]["quality"] for d in docs[:-1]]
+    assert improved == sorted(set(improved))  # each one better than the one before
+
+
+def test_bad_input_is_reported_and_the_services_carry_on(stack):
+    session = stack["session"]
+    reports = []
+    tiny = Scan("tiny", "block", 1, 0.0, 45.0, np.zeros((2, 3)), np.eye(4),
+                np.array([0.0, 0.0, 1.0]))
+    with subscribe(session, K.error(), reports.append, ErrorReport):
+        time.sleep(0.3)  # let the subscription reach the router
+        session.put(K.scan("junk", 1), b"\x00not msgpack")
+        publish(session, K.scan("tiny", 1), tiny)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len({(e.service, e.key) for e in reports}) < 3:
+            time.sleep(0.05)
+    got = {(e.service, e.key): e.error for e in reports}
+    assert "rejected a sample" in got[("fusion", K.scan("junk", 1))]
+    assert "rejected a sample" in got[("recorder", K.scan("junk", 1))]
+    assert "ValueError: fuse_scan: the first scan starts the model" in \
+        got[("fusion", K.scan("tiny", 1))]
+    assert all(pid_running(p) for p in stack["pids"].values())
+
+
+@pytest.mark.parametrize("initial_az", [0.0, 90.0])
+def test_the_distributed_search_equals_the_in_process_loop(stack, initial_az):
+    if initial_az == 0.0:
+        result = stack["result"]
+    else:
+        result, _ = search(stack["session"], f"stack-az{initial_az:g}", initial_az)
+    ref = in_process(initial_az)
+    assert result.success
+    assert_same_search(result, ref)
+
+
+def test_sigterm_stops_every_process_within_2_s_without_orphans(stack):
+    up, pids = stack["up"], stack["pids"]
+    assert all(pid_running(p) for p in pids.values())
+    t0 = time.monotonic()
+    up.popen.send_signal(signal.SIGTERM)
+    rc = up.popen.wait(10)
+    elapsed = time.monotonic() - t0
+    assert rc == 0, up.stderr_text()
+    assert elapsed < 2.0, f"nbv up took {elapsed:.2f} s to stop"
+    assert not [n for n, p in pids.items() if pid_running(p)], "orphans left"
+    assert "still running" not in up.stderr_text(), up.stderr_text()  # exited on their own
