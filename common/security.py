@@ -225,12 +225,13 @@ def tls_config(role: str, pki_dir, name: str, *, endpoint: str | None = None,
 #: What each service may *write* beyond its error key and liveliness: ``put``/``delete`` keys,
 #: queryables it serves, and queryables it may ask. ``{p}`` is the key prefix.
 SERVICE_WRITES: dict[str, dict[str, tuple[str, ...]]] = {
-    "scanner": {"put": ("{p}/scan/*/*",), "serve": ("{p}/scan/request",)},
+    "scanner": {"put": ("{p}/scan/*/*",), "serve": ("{p}/scan/request", "{p}/scanner/views")},
     "fusion": {"put": ("{p}/fusion/**",)},
     "grasp": {"put": ("{p}/grasp/**",)},
-    "planner": {"put": ("{p}/planner/**", "{p}/scan/request"), "query": ("{p}/scan/request",),
+    "planner": {"put": ("{p}/planner/**", "{p}/scan/request"),
+                "query": ("{p}/scan/request", "{p}/scanner/views"),
                 "serve": ("{p}/planner/run",)},
-    "recorder": {},
+    "recorder": {"serve": ("{p}/recorder/recordings",)},
 }
 
 _READ_IN = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
@@ -300,7 +301,9 @@ def acl_config(services: Mapping[str, Mapping[str, Iterable[str]]] | None = None
         policies.append({"id": cn, "rules": [r["id"] for r in mine], "subjects": [f"cn-{cn}"]})
     operators = [_check_name(o) for o in operators]
     if operators:
-        rules.append(_rule("operator-run", ["query"], "ingress", [keys.run_request()]))
+        # A demo client starts a run, reads the views and waits for the recording to close.
+        rules.append(_rule("operator-run", ["query"], "ingress",
+                           [keys.run_request(), keys.scanner_views(), keys.recordings()]))
         subjects.append({"id": "operators", "cert_common_names": operators})
         policies.append({"id": "operators", "rules": ["operator-run"],
                          "subjects": ["operators"]})
