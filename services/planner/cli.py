@@ -48,20 +48,14 @@ def loop_params_from_args(args):
 
 
 def parse_view(text: str, scanner):
-    """``AZ,EL`` (degrees), a view id, or (scan sets) a scan name -> capture argument."""
-    text = text.strip()
-    if "," in text:
-        try:
-            az, el = (float(x) for x in text.split(","))
-        except ValueError as exc:
-            raise ValueError(f"view: expected AZ,EL in degrees or an id, got {text!r}") from exc
-        return (az, el)
-    if text.lstrip("-").isdigit():
-        return int(text)
+    """A scan name (scan sets) or what :func:`services.scanner.cli.parse_view` reads
+    (``AZ,EL`` in degrees, or a view id) -> capture argument."""
+    from services.scanner.cli import parse_view as parse_az_el_or_id
+
     for v in scanner.views():
-        if v.get("name") == text:
+        if v.get("name") == text.strip():
             return int(v["id"])
-    raise ValueError(f"view: expected AZ,EL in degrees, a view id or a scan name, got {text!r}")
+    return parse_az_el_or_id(text)
 
 
 def _conditions(args, scanner) -> dict:
