@@ -144,11 +144,54 @@ def plot_distribution(results: dict, cname: str, path: Path) -> None:
     plt.close(fig)
 
 
-def write_markdown(results: dict, path: Path) -> None:
+def pairs_section(img: Path) -> list[str]:
+    """Appendices A and B: every pair of views on the block and the stone, beside the report."""
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from report_tables import read_table
+
+    from services.planner.pairs import pair_tables, plot_pairs
+
+    out = ["## Every pair of views (the report's Appendices A and B)", "",
+           "`nbv pairs --object block --plot docs/img/pairs_block.png`: row = first view (the "
+           "model), column = second view registered onto it, views numbered as in Table A.1. "
+           "Report conditions (17 cells, mu and threshold defaults), with the scanner's pose "
+           "error (2 mm / 1 deg per axis).", "",
+           "| object | registered pairs (ours / report) | mean registration error mm (ours / "
+           "report) | pairs with a force-closure grasp | pairs with max Q >= 0.75 | report's "
+           "Q >= 0.75 pairs we also reach |", "|---|---|---|---|---|---|"]
+    for o in ("block", "stone"):
+        doc = pair_tables(make_scanner(o, CONDITIONS["icp"], 0), params(CONDITIONS["icp"])[1])
+        plot_pairs(doc, str(img / f"pairs_{o}.png"))
+        t = {k: np.array([[np.nan if x is None else float(x) for x in r] for r in v])
+             for k, v in doc["tables"].items()}
+        rep_err, rep_q = read_table(o, "mean_error_mm"), read_table(o, "max_quality")
+        ours_reg = int(np.isfinite(t["fused_points"]).sum())
+        ours_fc = int((np.nan_to_num(t["force_closure"]) > 0).sum())
+        ours_good = np.nan_to_num(t["max_quality"]) >= 0.75
+        if rep_err is None:
+            out.append(f"| {o} | {ours_reg} / ? | {np.nanmean(t['mean_error_mm']):.3f} / ? | "
+                       f"{ours_fc} | {int(ours_good.sum())} | ? |")
+            continue
+        rep_good = np.nan_to_num(rep_q) >= 0.75
+        both = int((rep_good & ours_good).sum())
+        out.append(f"| {o} | {ours_reg} / {int(np.isfinite(rep_err).sum())} | "
+                   f"{np.nanmean(t['mean_error_mm']):.3f} / {np.nanmean(rep_err):.3f} | "
+                   f"{ours_fc} / {int(np.isfinite(rep_q).sum())} | {int(ours_good.sum())} / "
+                   f"{int(rep_good.sum())} | {both} of {int(rep_good.sum())} |")
+    out += ["", "![block pairs](img/pairs_block.png)", "", "![stone pairs](img/pairs_stone.png)",
+            "", "Our registration refuses pairs that share no surface the second sensor can see "
+                "(the report registered some horizon pairs its real, imperfectly cleaned scans "
+                "let it); where both register, errors are of the same order (about half the "
+                "sampling spacing).", ""]
+    return out
+
+
+def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) -> None:
     lines = ["# Results: the report's experiments and ours", "",
              "Regenerate with `.venv/bin/python scripts/make_results.py` (about 15-30 min "
              "on 2 cores; raw JSON in `runs/results/`).", ""]
     lines += _report_side_by_side(results)
+    lines += pairs or []
     for cname, per_obj in results.items():
         lines += [f"## Conditions `{cname}`: {CONDITIONS[cname]['text']}", "",
                   "| object | strategy | runs | success | within 2 | within 3 | mean views | "
@@ -223,7 +266,7 @@ def main() -> int:
     img.mkdir(parents=True, exist_ok=True)
     for cname in results:
         plot_distribution(results, cname, img / f"views_{cname}.png")
-    write_markdown(results, ROOT / "docs" / "results.md")
+    write_markdown(results, ROOT / "docs" / "results.md", pairs_section(img))
     print("wrote docs/results.md")
     return 0
 
