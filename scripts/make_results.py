@@ -257,11 +257,16 @@ def main() -> int:
     ap.add_argument("--objects", nargs="*")
     ap.add_argument("--random-seeds", type=int, default=5)
     ap.add_argument("--oracle-depth", type=int, default=4)
+    ap.add_argument("--from-json", metavar="FILE",
+                    help="rebuild the doc from a saved runs/results/results.json")
     a = ap.parse_args()
-    results = run_all(a.quick, a.objects, a.random_seeds, a.oracle_depth)
     raw = ROOT / "runs" / "results"
     raw.mkdir(parents=True, exist_ok=True)
-    (raw / "results.json").write_text(json.dumps(results, indent=1))
+    if a.from_json:
+        results = json.loads(Path(a.from_json).read_text())
+    else:
+        results = run_all(a.quick, a.objects, a.random_seeds, a.oracle_depth)
+        (raw / "results.json").write_text(json.dumps(results, indent=1))
     img = ROOT / "docs" / "img"
     img.mkdir(parents=True, exist_ok=True)
     for cname in results:
