@@ -61,11 +61,10 @@ def test_block_json_fields_and_summary(block_eval):
 def test_same_seed_same_json(block):
     a = evaluate(block, "random", "0", LoopParams(max_views=4), PerceptionParams(), seed=3)
     b = evaluate(block, "random", "0", LoopParams(max_views=4), PerceptionParams(), seed=3)
-    a.pop("elapsed_s"), b.pop("elapsed_s")
-    for d in (a, b):
-        for r in d["runs"]:
-            r.pop("wall_s")
-    assert a == b
+    assert json.dumps(a) == json.dumps(b)
+    c = evaluate(block, "random", "0", LoopParams(max_views=4), PerceptionParams(), seed=4)
+    assert [v["id"] for v in a["runs"][0]["views"]] != [v["id"] for v in c["runs"][0]["views"]] \
+        or json.dumps(a) != json.dumps(c)
 
 
 def test_oracle_is_a_lower_bound_on_the_block(block, block_eval):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 
 __all__ = ["add_commands", "add_loop_args", "loop_params_from_args", "perception_from_args",
            "parse_view"]
@@ -86,7 +87,6 @@ def run_record(trace) -> dict:
         "final_quality": round(r.quality_after[-1], 6) if r.quality_after else 0.0,
         "patches_per_view": trace.patch_counts,
         "grasp": None if r.grasp is None else r.grasp.as_dict(),
-        "wall_s": round(trace.wall_s, 4),
     }
 
 
@@ -107,8 +107,6 @@ def summarise(runs: list[dict]) -> dict:
 def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int = 0,
              oracle_depth: int = 4, progress: bool = False, oracle_budget: int = 4000) -> dict:
     """Run the loop from each initial view; return the JSON document of ``nbv evaluate``."""
-    import time
-
     from services.planner.loop import initial_rows, run_search
     from services.planner.oracle import oracle_search
     from services.planner.planner import make_strategy
@@ -120,7 +118,6 @@ def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int =
 
         bar = tqdm(total=len(rows), desc=f"{scanner.name} {strategy}", unit="run", file=sys.stderr)
     runs = []
-    t0 = time.perf_counter()
     for k, row in enumerate(rows):
         if strategy == "oracle":
             res = oracle_search(scanner, row, loop, perception, max_depth=oracle_depth,
@@ -150,8 +147,9 @@ def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int =
     for r in runs:  # an oracle failure counts as max_views for the mean
         if r["n_views"] is None:
             r["n_views"] = loop.max_views
+    # Timings stay out of the document (same --seed, same JSON); the command prints them.
     doc = {"object": scanner.name, "strategy": strategy, "runs": runs,
-           "summary": summarise(runs), "elapsed_s": round(time.perf_counter() - t0, 3)}
+           "summary": summarise(runs)}
     return doc
 
 
@@ -161,9 +159,11 @@ def _cmd_evaluate(args) -> int:
     scanner = scanner_from_args(args)
     loop = loop_params_from_args(args)
     perception = perception_from_args(args)
+    t0 = time.perf_counter()
     doc = evaluate(scanner, args.strategy, args.initial, loop, perception, seed=args.seed,
                    oracle_depth=args.oracle_depth, progress=sys.stderr.isatty(),
                    oracle_budget=args.oracle_budget)
+    elapsed = time.perf_counter() - t0
     doc["conditions"] = _conditions(args, scanner)
     text = json.dumps(doc, indent=1)
     if args.json:
@@ -173,7 +173,7 @@ def _cmd_evaluate(args) -> int:
     print(f"{doc['object']} / {doc['strategy']}: {s['runs']} runs, success "
           f"{s['success_rate']:.0%}, within 2 views {s['within_2']:.0%}, within 3 "
           f"{s['within_3']:.0%}, mean views {s['mean_views']:.2f}, "
-          f"elapsed {doc['elapsed_s']:.2f} s", file=sys.stderr)
+          f"elapsed {elapsed:.2f} s", file=sys.stderr)
     if not args.json:
         print(text)
     return 0
