@@ -205,10 +205,19 @@ class Publisher:
         self.close()
 
 
-def publish(session, key: str, msg) -> None:
-    """Encode and put one message on a concrete key with its QoS (reliable, the put default)."""
-    session.put(key, encode(msg), encoding=_encoding(type(msg).__name__),
-                **qos_for(msg).zenoh_kwargs())
+def publish(session, key: str, msg, *, remote_only: bool = False) -> None:
+    """Encode and put one message on a concrete key with its QoS (reliable, the put default).
+
+    ``remote_only``: not delivered to the session's own subscribers. Error reports are sent so:
+    a worker that reports onto a key it also reads (the recorder's ``nbv/**``, the planner's
+    ``nbv/*/error``) would otherwise wait on its own full queue, which only it drains.
+    """
+    import zenoh
+
+    kwargs = qos_for(msg).zenoh_kwargs()
+    if remote_only:
+        kwargs["allowed_destination"] = zenoh.Locality.REMOTE
+    session.put(key, encode(msg), encoding=_encoding(type(msg).__name__), **kwargs)
 
 
 def _report(session, error_key: str | None, service: str, key: str, text: str) -> None:
@@ -216,7 +225,8 @@ def _report(session, error_key: str | None, service: str, key: str, text: str) -
     if error_key is None:
         return
     try:
-        publish(session, error_key, ErrorReport(service=service, key=key, error=text, stamp=now()))
+        publish(session, error_key, ErrorReport(service=service, key=key, error=text,
+                                                stamp=now()), remote_only=True)
     except Exception as exc:  # reporting must never take the receiving loop down with it
         log.error("could not publish an ErrorReport on %s: %s", error_key, exc)
 
@@ -254,7 +264,13 @@ class _Worker:
 
 
 class Subscription(_Worker):
-    """Returned by :func:`subscribe`; :meth:`close` undeclares it."""
+    """Returned by :func:`subscribe`; :meth:`close` undeclares it.
+
+    ``counts`` tallies the samples taken from zenoh: ``received`` = ``handled`` + ``rejected``
+    (undecodable or of the wrong type) + ``failed`` (the handler raised), once each is done.
+    """
+
+    counts: dict
 
 
 def subscribe(session, key_expr: str, handler: Callable, expected: type | None = None, *,
@@ -277,6 +293,9 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
     """
     import zenoh
 
+    # Counted by the receiving process itself, so a sender can prove nothing was dropped.
+    counts = {"received": 0, "handled": 0, "rejected": 0, "failed": 0}
+
     def process(sample) -> None:
         key = str(sample.key_expr)
         if sample.kind != zenoh.SampleKind.PUT:
@@ -285,6 +304,7 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
             msg = decode(sample.payload.to_bytes(), expected)
         except DecodeError as exc:
             _report(session, error_key, service, key, f"rejected a sample: {exc}")
+            _count(counts, "rejected")
             return
         try:
             handler(msg)
@@ -292,9 +312,20 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
             log.exception("%s: handler failed", key)
             _report(session, error_key, service, key,
                     f"handler failed on a {type(msg).__name__}: {type(exc).__name__}: {exc}")
+            _count(counts, "failed")
+            return
+        _count(counts, "handled")
 
     sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
-    return Subscription(sub, process, f"sub {key_expr}")
+    subscription = Subscription(sub, process, f"sub {key_expr}")
+    subscription.counts = counts
+    return subscription
+
+
+def _count(counts: dict, outcome: str) -> None:
+    # Only the worker thread writes; readers (the liveliness info) see whole ints.
+    counts[outcome] += 1
+    counts["received"] += 1
 
 
 def serve_queryable(session, key: str, handler: Callable, expected: type | None = None, *,
@@ -403,11 +434,14 @@ class AliveInfo:
     pid: int | None = None
     host: str = "?"
     started: float | None = None
+    #: ``{key_expr: {received, handled, rejected, failed}}`` of the service's subscriptions
+    #: when it was asked (``None``: it does not say).
+    inputs: dict | None = None
 
     def as_dict(self) -> dict:
         return {"service": self.service, "instance": self.instance, "key": self.key,
                 "version": self.version, "pid": self.pid, "host": self.host,
-                "started": self.started}
+                "started": self.started, "inputs": self.inputs}
 
 
 class AliveHandle:
@@ -434,11 +468,14 @@ def default_instance() -> str:
 
 
 def declare_alive(session, service: str, instance: str | None = None, version: str = "?", *,
-                  keys: KeySpace | None = None) -> AliveHandle:
+                  keys: KeySpace | None = None,
+                  inputs: Callable[[], dict] | None = None) -> AliveHandle:
     """Declare the liveliness token ``<prefix>/alive/<service>/<instance>``.
 
     Liveliness tokens carry no payload, so a queryable on the same key answers with the
-    instance's details as JSON: ``{service, instance, key, version, pid, host, started}``.
+    instance's details as JSON: ``{service, instance, key, version, pid, host, started,
+    inputs}``; ``inputs()``, when given, is called for each answer (e.g. the subscriptions'
+    :attr:`Subscription.counts`).
     """
     import zenoh
 
@@ -447,11 +484,12 @@ def declare_alive(session, service: str, instance: str | None = None, version: s
     key = keys.alive(service, instance)
     info = AliveInfo(service, instance, key, str(version), os.getpid(), socket.gethostname(),
                      time.time())
-    data = json.dumps(info.as_dict()).encode()
-
     def answer(query) -> None:
+        doc = info.as_dict()
+        if inputs is not None:
+            doc["inputs"] = inputs()
         with query:
-            query.reply(key, data, encoding=zenoh.Encoding.APPLICATION_JSON)
+            query.reply(key, json.dumps(doc).encode(), encoding=zenoh.Encoding.APPLICATION_JSON)
 
     token = session.liveliness().declare_token(key)
     queryable = session.declare_queryable(key, answer)
@@ -481,7 +519,7 @@ def list_alive(session, timeout_s: float = 1.0, *, keys: KeySpace | None = None)
             continue
         d = details.get(key, {})
         out.append(AliveInfo(service, instance, key, str(d.get("version", "?")), d.get("pid"),
-                             str(d.get("host", "?")), d.get("started")))
+                             str(d.get("host", "?")), d.get("started"), d.get("inputs")))
     return out
 
 

@@ -22,6 +22,7 @@ COMMAND_MODULES = (
     "services.bench",
     "services.runtime.cli",
     "services.runtime.certs",
+    "services.runtime.replay",
 )
 
 

@@ -9,6 +9,11 @@
 
 A malformed scan or a core failure (``ValueError``) is reported on ``<prefix>/fusion/error``
 by the transport layer and the service carries on; the run's model is left as it was.
+
+A scan of a view already fused in the run (the planner re-sending a step) is answered with the
+same report, and the cloud when it is the last view, not fused twice. With ``--run-log DIR``
+every scan and report goes to ``DIR/<run>/fusion.log``; a restarted fusion re-fuses a run's
+logged scans the first time it hears of the run (docs/reliability_replay.md).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ from collections import OrderedDict
 from common.messages import RunResult, Scan, now
 from services.runtime.service import ServiceContext, service_main
 
-__all__ = ["main", "setup", "RunStates"]
+__all__ = ["main", "setup", "RunStates", "RunModel"]
 
 
 class RunStates:
@@ -58,23 +63,91 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("fusion")
     g.add_argument("--max-runs", type=int, default=16,
                    help="models kept at once; the oldest run is forgotten beyond (16)")
+    from common.runlog import add_run_log_arg
+    add_run_log_arg(parser.add_argument_group("crash safety"))
+
+
+class RunModel:
+    """One run's model plus the report of every scan it was given (by view), so a scan that
+    arrives again (the planner retrying a step) is answered again, not fused twice."""
+
+    def __init__(self):
+        self.state = None  # services.fusion.fusion.FusionState once a scan was accepted
+        self.reports: dict = {}
+
+    @staticmethod
+    def view_key(scan: Scan) -> tuple:
+        return (int(scan.view_id), float(scan.azimuth_deg), float(scan.elevation_deg))
+
+    def fuse(self, scan: Scan, params):
+        from services.fusion.fusion import fuse_scan
+
+        state, report = fuse_scan(self.state, scan, params)
+        if report.accepted:
+            self.state = state
+        self.reports[self.view_key(scan)] = report
+        return report
+
+    def cloud_after(self, scan: Scan):
+        """``True`` when ``scan`` is the last view fused (its cloud is the current one)."""
+        return self.state is not None and self.state.views and \
+            self.state.views[-1] == scan.view_id
 
 
 def setup(ctx: ServiceContext) -> None:
-    from services.fusion.fusion import fuse_scan
+    from common.runlog import RunLog, default_root
     from services.planner.pipeline import PerceptionParams
 
     params = PerceptionParams().registration
     states = RunStates(ctx.args.max_runs)
+    root = default_root(ctx.args.run_log)
+
+    def model_of(run_id: str) -> RunModel:
+        model = states.get(run_id)
+        if model is None:
+            model = resume(run_id)
+            states.put(run_id, model)
+        return model
+
+    def resume(run_id: str) -> RunModel:
+        """Re-fuse the logged scans of a run this process has not seen (after a restart):
+        the cores are deterministic, so the model is the one the crashed process held."""
+        model = RunModel()
+        if root is None or not RunLog(root, run_id, "fusion").exists():
+            return model
+        n = 0
+        for rec in RunLog(root, run_id, "fusion").records():
+            if rec.kind == "scan":
+                model.fuse(rec.msgs["scan"], params)
+                n += 1
+            elif rec.kind == "end":
+                model, n = RunModel(), 0
+        if n:
+            ctx.log.info("run %s: resumed from the run log (%d scans re-fused)", run_id, n)
+        return model
+
+    def publish_outputs(model: RunModel, scan: Scan, report) -> None:
+        if report.accepted and model.cloud_after(scan):
+            ctx.publish(ctx.keys.fused_cloud(scan.run_id),
+                        model.state.to_message(scan.run_id, scan.object, report, stamp=now()))
+        ctx.publish(ctx.keys.registration(scan.run_id), report)
 
     def on_scan(scan: Scan) -> None:
         t0 = time.perf_counter()
-        state, report = fuse_scan(states.get(scan.run_id), scan, params)
-        if report.accepted:
-            states.put(scan.run_id, state)
-            ctx.publish(ctx.keys.fused_cloud(scan.run_id),
-                        state.to_message(scan.run_id, scan.object, report, stamp=now()))
-        ctx.publish(ctx.keys.registration(scan.run_id), report)
+        model = model_of(scan.run_id)
+        done = model.reports.get(RunModel.view_key(scan))
+        if done is not None:
+            ctx.log.info("run %s view %d: seen before; answering again", scan.run_id,
+                         scan.view_id)
+            publish_outputs(model, scan, done)
+            return
+        log = None if root is None else RunLog(root, scan.run_id, "fusion")
+        if log is not None:
+            log.append("scan", {"view_id": scan.view_id}, scan=scan)
+        report = model.fuse(scan, params)
+        if log is not None:
+            log.append("registration", {"view_id": scan.view_id}, report=report)
+        publish_outputs(model, scan, report)
         ctx.log.debug("run %s view %d: %s (%s) in %.1f ms", scan.run_id, scan.view_id,
                       "accepted" if report.accepted else "rejected", report.rule,
                       1e3 * (time.perf_counter() - t0))
@@ -82,6 +155,8 @@ def setup(ctx: ServiceContext) -> None:
     def on_result(result: RunResult) -> None:
         if states.forget(result.run_id):
             ctx.log.debug("run %s ended; model forgotten", result.run_id)
+        if root is not None and RunLog(root, result.run_id, "fusion").exists():
+            RunLog(root, result.run_id, "fusion").append("end", {"success": result.success})
 
     ctx.subscribe(ctx.keys.scans(), on_scan, Scan)
     ctx.subscribe(ctx.keys.result(), on_result, RunResult)

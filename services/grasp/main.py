@@ -7,7 +7,8 @@
   ``<prefix>/grasp/<run>/grasps``, both built by ``patches_message`` / ``grasp_set_message``.
 
 A cloud the cores refuse (``ValueError``) is reported on ``<prefix>/grasp/error`` and the
-service carries on.
+service carries on. A cloud of views already answered is answered again from memory or, after
+a restart, from ``--run-log DIR/<run>/grasp.log`` (docs/reliability_replay.md).
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import dataclasses
 from common.messages import FusedCloud
 from services.runtime.service import ServiceContext, service_main
 
-__all__ = ["main", "setup", "perception_from_args"]
+__all__ = ["main", "setup", "perception_from_args", "Answers"]
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -26,6 +27,49 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--mu", type=float, default=None,
                    help="friction coefficient (default: services.grasp.grasps.GraspParams)")
     g.add_argument("--top-k", type=int, default=10, help="grasps kept per GraspSet (10)")
+    from common.runlog import add_run_log_arg
+    add_run_log_arg(parser.add_argument_group("crash safety"))
+
+
+class Answers:
+    """``(Patches, GraspSet)`` already computed, by run and fused views.
+
+    A cloud that arrives again (fusion answering a retried step) gets the same answer without
+    recomputing; with a run log the answers are in ``<run_log>/<run_id>/grasp.log``, read the
+    first time a run is seen, so a restarted grasp service answers its old clouds the same.
+    """
+
+    def __init__(self, root=None, max_runs: int = 16):
+        from collections import OrderedDict
+
+        self.root, self.max_runs = root, max_runs
+        self._runs: OrderedDict = OrderedDict()
+
+    def _log(self, run_id: str):
+        from common.runlog import RunLog
+        return None if self.root is None else RunLog(self.root, run_id, "grasp")
+
+    def _run(self, run_id: str) -> dict:
+        run = self._runs.get(run_id)
+        if run is None:
+            log = self._log(run_id)
+            records = log.records() if log is not None and log.exists() else []
+            run = {tuple(r.data["views"]): (r.msgs["patches"], r.msgs["grasps"])
+                   for r in records if r.kind == "grasps"}
+            self._runs[run_id] = run
+            while len(self._runs) > self.max_runs:
+                self._runs.popitem(last=False)
+        return run
+
+    def get(self, run_id: str, views) -> tuple | None:
+        return self._run(run_id).get(tuple(int(v) for v in views))
+
+    def put(self, run_id: str, views, patches, grasp_set) -> None:
+        views = [int(v) for v in views]
+        log = self._log(run_id)
+        if log is not None:
+            log.append("grasps", {"views": views}, patches=patches, grasps=grasp_set)
+        self._run(run_id)[tuple(views)] = (patches, grasp_set)
 
 
 def perception_from_args(args: argparse.Namespace):
@@ -40,18 +84,31 @@ def perception_from_args(args: argparse.Namespace):
 
 
 def setup(ctx: ServiceContext) -> None:
+    from common.runlog import default_root
     from services.planner.pipeline import grasp_set_message, grasp_stage, patches_message
 
     params = perception_from_args(ctx.args)
+    answers = Answers(default_root(ctx.args.run_log))
 
     def on_cloud(cloud: FusedCloud) -> None:
+        if cloud.points.shape[0] == 0:  # fusion never publishes one: junk, not a model
+            raise ValueError("FusedCloud.points: expected a fused model of at least one "
+                             "point, got 0 points")
+        done = answers.get(cloud.run_id, cloud.views)
+        if done is not None:
+            ctx.log.info("run %s, views %s: seen before; answering again", cloud.run_id,
+                         cloud.views)
+            ctx.publish(ctx.keys.patches(cloud.run_id), done[0])
+            ctx.publish(ctx.keys.grasps(cloud.run_id), done[1])
+            return
         patches, evaluation, timings = grasp_stage(cloud.points, cloud.view_dirs, params)
         n_views = len(cloud.views)
-        ctx.publish(ctx.keys.patches(cloud.run_id),
-                    patches_message(cloud.run_id, n_views, patches))
-        ctx.publish(ctx.keys.grasps(cloud.run_id),
-                    grasp_set_message(cloud.run_id, n_views, cloud.points.shape[0],
-                                      patches.centres.shape[0], evaluation, params.top_k))
+        patches_msg = patches_message(cloud.run_id, n_views, patches)
+        grasps_msg = grasp_set_message(cloud.run_id, n_views, cloud.points.shape[0],
+                                       patches.centres.shape[0], evaluation, params.top_k)
+        answers.put(cloud.run_id, cloud.views, patches_msg, grasps_msg)
+        ctx.publish(ctx.keys.patches(cloud.run_id), patches_msg)
+        ctx.publish(ctx.keys.grasps(cloud.run_id), grasps_msg)
         ctx.log.debug("run %s, %d views: %d patches, %d force-closure grasps (%s)",
                       cloud.run_id, n_views, patches.centres.shape[0],
                       evaluation.force_closure,

@@ -15,7 +15,12 @@
 
 Every wait has a timeout. A stage that does not answer, or an ``ErrorReport`` from the
 scanner, fusion or grasp about this run, ends the run with ``success = False`` and a reason
-naming the service and the key.
+naming the service and the key. A step not answered within ``--retry-interval`` is re-sent
+with the same request id (the scanner replays the scan; fusion and grasp answer again).
+
+With ``--run-log DIR`` every step is logged to ``DIR/<run>/planner.log``; a restarted planner
+resumes each unfinished run by re-feeding the logged observations into the ``Planner``
+(docs/reliability_replay.md).
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from common.messages import (
     RunRequest,
     RunResult,
     Scan,
+    ScanRequest,
     now,
 )
 from services.runtime.service import ServiceContext, service_main
@@ -54,6 +60,11 @@ class Timeouts:
     views_s: float = 5.0
     scan_s: float = 30.0
     stage_s: float = 60.0
+    #: Re-send the step's (idempotent) ScanRequest after this long without the stage's answer:
+    #: a service that crashed and restarted lost the message it was working on.
+    retry_s: float = 10.0
+    #: Pause between steps (seconds): a test hook to leave time to kill a service mid-run.
+    step_delay_s: float = 0.0
 
 
 class RunFailed(RuntimeError):
@@ -125,15 +136,27 @@ class _Inbox:
         if self.ctx.stopping:
             raise RunFailed("the planner was stopped during the run")
 
-    def take(self, msg_type: type, service: str, what: str, timeout_s: float):
-        """The next ``msg_type`` of this run, or :class:`RunFailed` after ``timeout_s``."""
+    def take(self, msg_type: type, service: str, what: str, timeout_s: float, accept=None,
+             retry=None, retry_s: float = math.inf):
+        """The next ``msg_type`` of this run, or :class:`RunFailed` after ``timeout_s``.
+
+        ``accept(msg) -> bool`` skips stale messages (answers repeated for an earlier step);
+        ``retry()`` is called after each ``retry_s`` without an accepted message.
+        """
         q = self.queues[msg_type]
         deadline = time.monotonic() + timeout_s
+        next_retry = time.monotonic() + retry_s
         while True:
             self.check()
             try:
-                return q.get(timeout=0.05)
+                msg = q.get(timeout=0.05)
+                if accept is None or accept(msg):
+                    return msg
+                self.ctx.log.debug("run %s: skipped a stale %s", self.run_id, msg_type.__name__)
             except queue.Empty:
+                if retry is not None and time.monotonic() >= next_retry:
+                    retry()
+                    next_retry = time.monotonic() + retry_s
                 if time.monotonic() >= deadline:
                     raise RunFailed(f"{service} did not publish {what} on {self.keys[msg_type]} "
                                     f"within {timeout_s:g} s{_alive_hint(self.ctx, service)}"
@@ -164,49 +187,77 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
 
     keys, obj, planner = ctx.keys, req.object, None
     inbox = _Inbox(ctx, req.run_id)
+    log = _run_log(ctx, req.run_id)
+    logged = [] if log is None else log.records()
     try:
-        try:
-            obj, sphere = fetch_views(ctx.session, keys, timeouts.views_s)
-        except TransportError as exc:
-            raise RunFailed(f"scanner did not give its views: {exc}") from exc
+        _wait_required(ctx)
+        views = next((r for r in logged if r.kind == "views"), None)
+        if views is not None:  # resuming: plan on the sphere the run started with
+            from services.scanner.main import sphere_from_document
+            obj, sphere = sphere_from_document(views.data)
+        else:
+            try:
+                obj, sphere = fetch_views(ctx.session, keys, timeouts.views_s)
+            except TransportError as exc:
+                raise RunFailed(f"scanner did not give its views: {exc}") from exc
         if req.object and req.object != obj:
             raise RunFailed(f"the run asks for {req.object!r} but the scanner holds {obj!r}")
         loop = loop_params(req)
         planner = Planner(sphere, make_strategy(req.strategy, loop, seed=req.seed), loop,
                           run_id=req.run_id)
         row, best = initial_row(sphere, req), None
+        if log is not None and not logged:
+            log.append("request", {}, request=req)
+        if log is not None and views is None:
+            log.append("views", _sphere_document(obj, sphere))
+        for rec in logged:  # re-feed what the crashed planner had observed: same state
+            if rec.kind == "observation":
+                p, g = rec.msgs.get("patches"), rec.msgs.get("grasps")
+                row = planner.observe(rec.data["row"], rec.msgs["report"],
+                                      None if p is None else p.normals, g,
+                                      None if p is None else p.n_points).next_row
+                best = planner.best
+        if any(r.kind == "observation" for r in logged):
+            ctx.log.info("run %s: resumed from the run log after %d views", req.run_id,
+                         len(planner.attempts))
         while row is not None:
             scan_req = planner.request(row, obj, seed=req.seed)
+            if log is not None:
+                log.append("scan_request", {"row": int(row)}, request=scan_req)
             try:
                 scan = request(ctx.session, keys.scan_request(), scan_req, Scan,
                                timeout_s=timeouts.scan_s)
             except TransportError as exc:
                 raise RunFailed(f"scanner did not capture view {scan_req.view_id}: {exc}") \
                     from exc
+            resend = _resender(ctx, scan_req, timeouts)
             report = inbox.take(RegistrationReport, "fusion",
                                 f"a registration report for view {scan.view_id}",
-                                timeouts.stage_s)
-            if report.view_id != scan.view_id:
-                raise RunFailed(f"fusion: expected the registration report of view "
-                                f"{scan.view_id}, got one for view {report.view_id}")
-            normals = grasp_set = sizes = None
+                                timeouts.stage_s, accept=lambda r, v=scan.view_id: r.view_id == v,
+                                retry=resend, retry_s=timeouts.retry_s)
+            normals = grasp_set = patches = sizes = None
             if report.accepted:
                 n = len(planner.seen) + 1
                 patches = inbox.take(Patches, "grasp", f"patches for {n} fused views",
-                                     timeouts.stage_s)
+                                     timeouts.stage_s, accept=lambda p, n=n: p.n_views == n,
+                                     retry=resend, retry_s=timeouts.retry_s)
                 grasp_set = inbox.take(GraspSet, "grasp", f"grasps for {n} fused views",
-                                       timeouts.stage_s)
-                if patches.n_views != n or grasp_set.n_views != n:
-                    raise RunFailed(f"grasp: expected patches and grasps of {n} fused views, "
-                                    f"got {patches.n_views} and {grasp_set.n_views}")
+                                       timeouts.stage_s, accept=lambda g, n=n: g.n_views == n,
+                                       retry=resend, retry_s=timeouts.retry_s)
                 normals, sizes = patches.normals, patches.n_points
             decision = planner.observe(row, report, normals, grasp_set, sizes)
+            if log is not None:
+                log.append("observation", {"row": int(row), "next_row": decision.next_row},
+                           report=report, patches=patches, grasps=grasp_set,
+                           decision=decision.message)
             if planner.best is not None and (best is None or planner.best.quality > best.quality):
                 best = planner.best
                 publish(ctx.session, keys.best_grasp(req.run_id), best)
             if decision.message is not None:
                 publish(ctx.session, keys.decision(req.run_id), decision.message)
             row = decision.next_row
+            if row is not None and timeouts.step_delay_s > 0:
+                ctx.stop_event.wait(timeouts.step_delay_s)
         return planner.result(obj)
     except (RunFailed, ValueError) as exc:
         ctx.log.warning("run %s failed: %s", req.run_id, exc)
@@ -216,6 +267,77 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
         return _failed(req, obj, planner, f"planner failed: {type(exc).__name__}: {exc}")
     finally:
         inbox.close()
+
+
+def _run_log(ctx: ServiceContext, run_id: str):
+    """The run's planner log (``None`` without ``--run-log``)."""
+    from common.runlog import RunLog, default_root
+
+    root = default_root(getattr(ctx.args, "run_log", None))
+    return None if root is None else RunLog(root, run_id, "planner")
+
+
+def _sphere_document(obj: str, sphere) -> dict:
+    """The sphere as :func:`services.scanner.main.sphere_from_document` reads it (floats as
+    msgpack float64: exact)."""
+    return {"object": obj, "sphere": sphere.name, "spacing_deg": float(sphere.spacing_deg),
+            "ids": [int(i) for i in sphere.ids], "azimuth_deg": sphere.azimuth_deg.tolist(),
+            "elevation_deg": sphere.elevation_deg.tolist(),
+            "directions": sphere.directions.tolist()}
+
+
+def _resender(ctx: ServiceContext, scan_req: ScanRequest, timeouts: Timeouts):
+    """``resend()``: ask the scanner again with the same request id. It replays the scan it
+    took (never re-captures) and publishes it again, so a fusion or grasp service that
+    restarted meanwhile gets the step's input again and answers it."""
+    from common.transport import TransportError, request
+
+    def resend() -> None:
+        ctx.log.info("run %s: no answer for view %d within %g s; re-sending request %s",
+                     scan_req.run_id, scan_req.view_id, timeouts.retry_s, scan_req.request_id)
+        try:
+            request(ctx.session, ctx.keys.scan_request(), scan_req, Scan,
+                    timeout_s=timeouts.scan_s)
+        except TransportError as exc:  # the stage timeout still bounds the wait
+            ctx.log.warning("run %s: re-sending request %s failed: %s", scan_req.run_id,
+                            scan_req.request_id, exc)
+
+    return resend
+
+
+def _unfinished(ctx: ServiceContext, root, window_s: float) -> list[RunRequest]:
+    """Requests of runs logged under ``root`` within ``window_s`` that have no result."""
+    from common.runlog import log_path, read_records, run_ids
+
+    if root is None:
+        return []
+    out = []
+    for run_id in run_ids(root, "planner"):
+        path = log_path(root, run_id, "planner")
+        if time.time() - path.stat().st_mtime > window_s:
+            continue
+        try:
+            records = read_records(path)
+        except (ValueError, OSError) as exc:  # one bad log must not stop the planner
+            ctx.log.warning("run %s: run log unreadable, not resumed: %s", run_id, exc)
+            continue
+        if records and records[0].kind == "request" and \
+                not any(r.kind == "result" for r in records):
+            out.append(records[0].msgs["request"])
+    return out
+
+
+def _wait_required(ctx: ServiceContext) -> None:
+    """Wait for ``--require`` services (liveliness) up to ``--require-timeout`` seconds."""
+    from common.transport import ServiceUnavailableError, wait_for
+
+    names = [n.strip() for n in (getattr(ctx.args, "require", "") or "").split(",") if n.strip()]
+    if not names:
+        return
+    try:
+        wait_for(ctx.session, names, ctx.args.require_timeout, keys=ctx.keys)
+    except ServiceUnavailableError as exc:
+        raise RunFailed(f"the run needs {', '.join(names)}: {exc}") from exc
 
 
 def _failed(req: RunRequest, obj: str, planner, reason: str) -> RunResult:
@@ -229,11 +351,19 @@ def _failed(req: RunRequest, obj: str, planner, reason: str) -> RunResult:
 class _Runs:
     """Accepts one run at a time and hands it to the main thread."""
 
-    def __init__(self):
+    def __init__(self, root=None):
         self.pending: queue.Queue = queue.Queue()
         self.active: str | None = None
         self.used: set[str] = set()
+        self.root = root  # run-log root: a run id with a log there was used before a restart
         self._lock = threading.Lock()
+
+    def resume(self, req: RunRequest) -> None:
+        """Queue an unfinished run found in the run log (at start-up, before any request)."""
+        with self._lock:
+            self.used.add(req.run_id)
+            self.active = self.active or req.run_id
+        self.pending.put(req)
 
     def accept(self, req: RunRequest) -> RunRequest:
         from services.planner.planner import make_strategy
@@ -246,6 +376,11 @@ class _Runs:
                                  f"{self.active!r} (there is one scanner: try again later)")
             if req.run_id in self.used:
                 raise ValueError(f"expected a new run id, got {req.run_id!r} again")
+            if self.root is not None:
+                from common.runlog import log_path
+                if log_path(self.root, req.run_id, "planner").exists():
+                    raise ValueError(f"expected a new run id, got {req.run_id!r}, which has "
+                                     f"a run log in {self.root} already")
             self.used.add(req.run_id)
             self.active = req.run_id
         self.pending.put(req)
@@ -254,6 +389,8 @@ class _Runs:
     def done(self) -> None:
         with self._lock:
             self.active = None
+            if not self.pending.empty():  # another resumed run is next
+                self.active = self.pending.queue[0].run_id
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
@@ -265,6 +402,23 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                    help=f"seconds to wait for one scan ({d.scan_s:g})")
     g.add_argument("--stage-timeout", type=float, default=d.stage_s, metavar="S",
                    help=f"seconds to wait for one fusion or grasp output ({d.stage_s:g})")
+    g.add_argument("--require", default="", metavar="NAMES",
+                   help="services that must be alive (liveliness) before a run starts, e.g. "
+                        "scanner,fusion,grasp; a run fails naming the missing ones (none)")
+    g.add_argument("--require-timeout", type=float, default=5.0, metavar="S",
+                   help="seconds to wait for the --require services (5)")
+    g.add_argument("--retry-interval", type=float, default=d.retry_s, metavar="S",
+                   help=f"re-send a step's scan request (same request id: the scanner replays "
+                        f"it) after S seconds without fusion's or grasp's answer "
+                        f"({d.retry_s:g})")
+    g.add_argument("--step-delay", type=float, default=0.0, metavar="S",
+                   help="pause between steps (a test hook to kill a service mid-run) (0)")
+    from common.runlog import add_run_log_arg
+    c = parser.add_argument_group("crash safety")
+    add_run_log_arg(c)
+    c.add_argument("--resume-window", type=float, default=3600.0, metavar="S",
+                   help="at start-up, resume unfinished runs whose log was written within "
+                        "the last S seconds (3600)")
 
 
 def setup(ctx: ServiceContext):
@@ -275,8 +429,17 @@ def setup(ctx: ServiceContext):
         if not getattr(a, name) > 0:
             raise ValueError(f"--{name.replace('_', '-')}: expected seconds > 0, "
                              f"got {getattr(a, name)}")
-    timeouts = Timeouts(a.views_timeout, a.scan_timeout, a.stage_timeout)
-    runs = _Runs()
+    if not (a.retry_interval > 0 and a.step_delay >= 0):
+        raise ValueError(f"--retry-interval, --step-delay: expected seconds > 0 and >= 0, got "
+                         f"{a.retry_interval} and {a.step_delay}")
+    timeouts = Timeouts(a.views_timeout, a.scan_timeout, a.stage_timeout, a.retry_interval,
+                        a.step_delay)
+    from common.runlog import default_root
+    root = default_root(a.run_log)
+    runs = _Runs(root)
+    for req in _unfinished(ctx, root, a.resume_window):
+        ctx.log.info("run %s: unfinished in the run log; resuming it", req.run_id)
+        runs.resume(req)
     ctx.serve(ctx.keys.run_request(), runs.accept, RunRequest)
 
     def loop(ctx: ServiceContext) -> int:
@@ -289,6 +452,10 @@ def setup(ctx: ServiceContext):
             try:
                 result = execute(ctx, req, timeouts)
                 publish(ctx.session, ctx.keys.result(req.run_id), result)
+                # after publishing: a crash in between resumes the run and publishes it again
+                log = _run_log(ctx, req.run_id)
+                if log is not None:
+                    log.append("result", {}, result=result)
             finally:
                 runs.done()
             ctx.log.info("run %s: %s after %d views in %.2f s; %s", req.run_id,

@@ -111,7 +111,9 @@ def demo_config(config_path=None, *, endpoint: str | None = None, obj: str = "bl
     from common.zenoh_config import check_endpoint
 
     config = load_config(config_path)
-    extra = {"scanner": ["--object", obj, "--seed", str(int(seed))],
+    log = ["--run-log", str(out_dir)]
+    extra = {"scanner": ["--object", obj, "--seed", str(int(seed)), *log],
+             "fusion": log, "grasp": log, "planner": log,
              "recorder": ["--out-dir", str(out_dir)]}
     services = dict(config.services)
     for name in PIPELINE:

@@ -234,7 +234,8 @@ class _KeyedSubscription:
             log.warning("%s: %s", key, text)
             try:
                 publish(self.ctx.session, self.ctx.error_key,
-                        m.ErrorReport(service=self.ctx.name, key=key, error=text, stamp=m.now()))
+                        m.ErrorReport(service=self.ctx.name, key=key, error=text, stamp=m.now()),
+                        remote_only=True)  # never into its own nbv/** queue: see publish()
             except Exception as exc:  # reporting must never end the loop
                 log.error("could not publish an ErrorReport: %s", exc)
 

@@ -80,6 +80,7 @@ class ServiceContext:
     log: logging.Logger
     stop_event: threading.Event
     _closers: list = field(default_factory=list)
+    _subscriptions: list = field(default_factory=list)
 
     @property
     def error_key(self) -> str:
@@ -94,7 +95,13 @@ class ServiceContext:
         sub = subscribe(self.session, key_expr, handler, expected, error_key=self.error_key,
                         service=self.name, **kw)
         self._closers.append(sub.close)
+        self._subscriptions.append(sub)
         return sub
+
+    def input_counts(self) -> dict:
+        """``{key_expr: {received, handled, rejected, failed}}`` of :meth:`subscribe`'s
+        subscriptions (what the liveliness info reports)."""
+        return {sub.key_expr: dict(sub.counts) for sub in self._subscriptions}
 
     def serve(self, key: str, handler: Callable, expected: type | None = None, **kw):
         from common.transport import serve_queryable
@@ -178,9 +185,12 @@ def run(name: str, args: argparse.Namespace, setup: SetupFn | None = None, *,
             ctx = ServiceContext(name, args.instance or default_instance(), version, session,
                                  keys, args, log, stop)
             try:
-                alive = declare_alive(session, name, ctx.instance, version, keys=keys)
-                ctx._closers.append(alive.close)
                 loop = setup(ctx) if setup is not None else None
+                # Declared once every subscription and queryable is: alive means serving, and
+                # the token is withdrawn first on the way out.
+                alive = declare_alive(session, name, ctx.instance, version, keys=keys,
+                                      inputs=ctx.input_counts)
+                ctx._closers.append(alive.close)
                 log.info("%s %s ready as %s (pid %d)", name, version, ctx.instance, os.getpid())
                 if loop is not None:
                     rc = loop(ctx)

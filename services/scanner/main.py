@@ -12,6 +12,10 @@ sensor flags of :func:`services.scanner.cli.add_object_args`) and serves
   Floats travel as Python's shortest round-trip repr, so the planner's sphere is bit-identical
   to ``Scanner.view_sphere``.
 
+A request id seen before is answered by replaying the scan taken for it, never by capturing
+again (:class:`ScanCache`; with ``--run-log DIR`` also after a restart, from
+``DIR/<run>/scanner.log``).
+
 The noise seed is the service's own ``--seed``: ``ScanRequest.seed`` is carried for the
 record only (a real scanner's noise cannot be chosen either).
 """
@@ -26,7 +30,8 @@ import numpy as np
 from common.messages import Scan, ScanRequest
 from services.runtime.service import ServiceContext, service_main
 
-__all__ = ["main", "setup", "views_document", "sphere_from_document", "fetch_views"]
+__all__ = ["main", "setup", "views_document", "sphere_from_document", "fetch_views",
+           "ScanCache"]
 
 
 def views_document(scanner) -> dict:
@@ -89,8 +94,62 @@ def fetch_views(session, keys, timeout_s: float = 5.0):
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
+    from common.runlog import add_run_log_arg
     from services.scanner.cli import add_object_args
     add_object_args(parser)
+    add_run_log_arg(parser.add_argument_group("crash safety"))
+
+
+class ScanCache:
+    """Scans already taken, by ``ScanRequest.request_id``: a repeated request is replayed.
+
+    A robot scan costs seconds of sensor time, and a planner that restarted or lost a
+    downstream message asks again with the same request id; the scan is then published and
+    returned again, never re-captured. Kept in memory (the last ``capacity``) and, with a run
+    log, in ``<run_log>/<run_id>/scanner.log`` so a restarted scanner replays too.
+    """
+
+    def __init__(self, root=None, capacity: int = 256):
+        from collections import OrderedDict
+
+        self.root, self.capacity = root, capacity
+        self._scans: OrderedDict = OrderedDict()
+
+    def _log(self, run_id: str):
+        from common.runlog import RunLog
+        return None if self.root is None else RunLog(self.root, run_id, "scanner")
+
+    def get(self, req: ScanRequest) -> Scan | None:
+        """The scan taken for ``req.request_id`` before, or ``None``; ``ValueError`` if that
+        id was used for another view."""
+        if not req.request_id:
+            return None
+        key = (req.run_id, req.request_id)
+        scan = self._scans.get(key)
+        log = self._log(req.run_id)
+        if scan is None and log is not None and log.exists():
+            for rec in log.records():
+                if rec.kind == "scan" and rec.data.get("request_id") == req.request_id:
+                    scan = rec.msgs["scan"]
+        if scan is None:
+            return None
+        if req.view_id >= 0 and scan.view_id != req.view_id:
+            raise ValueError(f"request {req.request_id!r}: expected view {scan.view_id} (the "
+                             f"view this request id was captured for), got {req.view_id}")
+        if log is not None:
+            log.append("replay", {"request_id": req.request_id, "view_id": scan.view_id})
+        return scan
+
+    def put(self, req: ScanRequest, scan: Scan) -> None:
+        """Remember (and log, fsync'ed, before anyone sees it) a scan just captured."""
+        log = self._log(req.run_id)
+        if log is not None:
+            log.append("scan", {"request_id": req.request_id, "view_id": scan.view_id},
+                       scan=scan)
+        if req.request_id:
+            self._scans[(req.run_id, req.request_id)] = scan
+            while len(self._scans) > self.capacity:
+                self._scans.popitem(last=False)
 
 
 def setup(ctx: ServiceContext) -> None:
@@ -105,12 +164,22 @@ def setup(ctx: ServiceContext) -> None:
     views = json.dumps(views_document(scanner)).encode()
     key_views = ctx.keys.scanner_views()
 
+    from common.runlog import default_root
+
+    cache = ScanCache(default_root(ctx.args.run_log))
+
     def capture(req: ScanRequest) -> Scan:
         if req.object and req.object != scanner.name:
             raise ValueError(f"expected a request for {scanner.name!r} (the object this "
                              f"scanner holds), got {req.object!r}")
-        view = req.view_id if req.view_id >= 0 else (req.azimuth_deg, req.elevation_deg)
-        scan = scanner.capture(view, run_id=req.run_id)
+        scan = cache.get(req)
+        if scan is None:
+            view = req.view_id if req.view_id >= 0 else (req.azimuth_deg, req.elevation_deg)
+            scan = scanner.capture(view, run_id=req.run_id)
+            cache.put(req, scan)
+        else:
+            ctx.log.info("run %s: request %s again; replaying view %d, not re-capturing",
+                         req.run_id, req.request_id, scan.view_id)
         # Publish before replying: fusion must have the scan however fast the planner moves on.
         ctx.publish(ctx.keys.scan(scan.run_id, scan.view_id), scan)
         ctx.log.debug("run %s: view %d, %d points", scan.run_id, scan.view_id, len(scan.points))
