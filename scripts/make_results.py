@@ -53,6 +53,10 @@ CONDITIONS = {
 }
 
 
+def _q(x) -> str:
+    return "n/a" if x is None else f"{x:.3f}"
+
+
 def objects(quick: bool) -> dict[str, str]:
     objs = {"block": "block", "stone": "stone"}
     if quick:
@@ -105,7 +109,7 @@ def run_all(quick: bool, only: list[str] | None, random_seeds: int, oracle_depth
                     from services.planner.cli import summarise
 
                     doc = {"object": oname, "strategy": "random", "runs": runs,
-                           "summary": summarise(runs), "seeds": random_seeds}
+                           "summary": summarise(runs, loop.max_views), "seeds": random_seeds}
                 else:
                     doc = evaluate(make_scanner(src, cond, 0), strategy, "all", loop, perc,
                                    oracle_depth=oracle_depth,
@@ -130,7 +134,7 @@ def plot_distribution(results: dict, cname: str, path: Path) -> None:
     for ax, o in zip(axes[0], objs, strict=True):
         for k, strategy in enumerate(("oracle", "seed", "random")):
             runs = results[cname][o][strategy]["runs"]
-            n = np.array([r["n_views"] if r["success"] else 13 for r in runs])
+            n = np.array([r["n_views"] if r["success"] else 13 for r in runs], dtype=int)
             counts = np.bincount(np.clip(n, 1, 13), minlength=14)[1:] / max(len(runs), 1)
             ax.bar(np.arange(1, 14) + (k - 1) * 0.27, counts, width=0.27, label=strategy)
         ax.set_title(o, fontsize=9)
@@ -201,7 +205,7 @@ def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) ->
                 su = per_s[s]["summary"]
                 lines.append(f"| {o} | {s} | {su['runs']} | {su['success_rate']:.0%} | "
                              f"{su['within_2']:.0%} | {su['within_3']:.0%} | "
-                             f"{su['mean_views']:.2f} | {su['mean_final_quality']:.3f} |")
+                             f"{su['mean_views']:.2f} | {_q(su['mean_final_quality'])} |")
         lines += ["", f"![views to grasp, {cname}](img/views_{cname}.png)", ""]
         lines += _ordering_notes(per_obj)
     path.write_text("\n".join(lines) + "\n")
@@ -225,7 +229,7 @@ def _report_side_by_side(results: dict) -> list[str]:
                                   + ("" if v["accepted"] else "(rejected)") for v in r["views"])
                 ours = r["n_views"] if r["success"] else f"no grasp ({r['n_views']})"
                 out.append(f"| {r['initial']['azimuth_deg']:.0f} | {REPORT_C[o]['views'][k]} | "
-                           f"{ours} | {REPORT_C[o]['final'][k]:.3f} | {r['final_quality']:.3f} "
+                           f"{ours} | {REPORT_C[o]['final'][k]:.3f} | {_q(r['final_quality'])} "
                            f"| {seq} |")
             rep_w2 = sum(v <= 2 for v in REPORT_C[o]["views"]) / 8
             rep_w3 = sum(v <= 3 for v in REPORT_C[o]["views"]) / 8

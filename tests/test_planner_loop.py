@@ -50,7 +50,7 @@ def test_block_json_fields_and_summary(block_eval):
     s = block_eval["summary"]
     for key in ("runs", "success_rate", "within_2", "within_3", "mean_views"):
         assert key in s
-    assert s == summarise(block_eval["runs"])
+    assert s == summarise(block_eval["runs"], LoopParams().max_views)
     r = block_eval["runs"][0]
     for key in ("initial", "views", "n_views", "success", "quality_after", "final_quality",
                 "grasp"):

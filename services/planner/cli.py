@@ -90,17 +90,22 @@ def run_record(trace) -> dict:
     }
 
 
-def summarise(runs: list[dict]) -> dict:
+def summarise(runs: list[dict], max_views: int) -> dict:
+    """Fractions of runs; ``mean_views`` counts a failed run as the whole budget
+    (``max_views``), for every strategy alike, so running out of views early is no gain."""
     n = len(runs)
     ok = [r for r in runs if r["success"]]
+    qs = [r["final_quality"] for r in runs if r["final_quality"] is not None]
     return {
         "runs": n,
         "success_rate": len(ok) / n if n else 0.0,
         "within_2": sum(r["n_views"] <= 2 for r in ok) / n if n else 0.0,
         "within_3": sum(r["n_views"] <= 3 for r in ok) / n if n else 0.0,
-        "mean_views": sum(r["n_views"] for r in runs) / n if n else 0.0,
+        "mean_views": (sum(r["n_views"] if r["success"] else max_views for r in runs) / n
+                       if n else 0.0),
         "mean_views_success": (sum(r["n_views"] for r in ok) / len(ok)) if ok else None,
-        "mean_final_quality": sum(r["final_quality"] for r in runs) / n if n else 0.0,
+        "mean_final_quality": sum(qs) / len(qs) if qs else None,
+        "max_views": max_views,
     }
 
 
@@ -128,7 +133,7 @@ def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int =
                      "elevation_deg": float(scanner.view_sphere.elevation_deg[row])}
                 rec = {"initial": v, "views": [v], "n_views": None, "n_registered": None,
                        "success": False, "reason": res.note, "quality_after": [],
-                       "final_quality": 0.0, "patches_per_view": [], "grasp": None,
+                       "final_quality": None, "patches_per_view": [], "grasp": None,
                        "lower_bound_views": oracle_depth + 1 if res.exact else None}
             else:
                 rec = run_record(res.trace)
@@ -144,12 +149,9 @@ def evaluate(scanner, strategy: str, initial: str, loop, perception, seed: int =
             bar.update(1)
     if bar is not None:
         bar.close()
-    for r in runs:  # an oracle failure counts as max_views for the mean
-        if r["n_views"] is None:
-            r["n_views"] = loop.max_views
     # Timings stay out of the document (same --seed, same JSON); the command prints them.
     doc = {"object": scanner.name, "strategy": strategy, "runs": runs,
-           "summary": summarise(runs)}
+           "summary": summarise(runs, loop.max_views)}
     return doc
 
 
