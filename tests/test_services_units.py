@@ -142,7 +142,10 @@ def test_demo_config_appends_object_seed_and_out_dir():
     c = demo_config(endpoint="tcp/127.0.0.1:7999", obj="stone", seed=5, out_dir="/tmp/x")
     assert c.router.endpoint == "tcp/127.0.0.1:7999"
     # the default config's own --object block comes first; argparse keeps the last one
-    assert c.services["scanner"].args[-4:] == ("--object", "stone", "--seed", "5")
+    assert c.services["scanner"].args[-6:] == ("--object", "stone", "--seed", "5",
+                                               "--run-log", "/tmp/x")
+    for name in ("fusion", "grasp", "planner"):  # run logs go beside the recordings
+        assert c.services[name].args[-2:] == ("--run-log", "/tmp/x")
     assert c.services["recorder"].args[-2:] == ("--out-dir", "/tmp/x")
     assert {"scanner", "fusion", "grasp", "planner", "recorder"} <= set(c.enabled_services)
     assert demo_config().router.endpoint.startswith("tcp/127.0.0.1:")

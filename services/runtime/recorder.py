@@ -55,6 +55,7 @@ class RunRecording:
     path: Path
     rec: object
     scans: dict = field(default_factory=dict)  # view_id -> (view index, Scan)
+    registered: set = field(default_factory=set)  # view ids whose registration is logged
     messages: int = 0
     closed: bool = False
     scan_stamp: float | None = None
@@ -155,11 +156,16 @@ class RecorderState:
         run.messages += 1
         rec = run.rec
         if isinstance(msg, m.Scan):
+            if msg.view_id in run.scans:
+                return  # a re-sent step (the scanner replays a request id): drawn already
             k = len(run.scans)
             run.scans[msg.view_id] = (k, msg)
             run.scan_stamp = msg.stamp
             rl.log_scan(rec, msg, k)
         elif isinstance(msg, m.RegistrationReport):
+            if msg.view_id in run.registered:
+                return  # a re-sent step's answer, logged already
+            run.registered.add(msg.view_id)
             k, scan = run.scans.get(msg.view_id, (None, None))
             if msg.accepted and scan is not None:
                 rl.log_scan(rec, scan, k, T_world_sensor=msg.T_world_sensor)
