@@ -190,6 +190,45 @@ def pairs_section(img: Path) -> list[str]:
     return out
 
 
+DISCUSSION = """## What the numbers say
+
+Measured on 2026-12-15 with the code of this commit; the tables above are regenerated, this
+paragraph is not, so re-read it against them after a change.
+
+* **Counting.** Every scan the robot takes counts as a view, registered or not (the report
+  counted only registered views: its 0/45 -> 180/45 sequences hide a rejected 180/0 scan).
+  Failed runs count as the whole budget (12) for every strategy. The planner predicts each
+  cell's overlap with the model before choosing it (points of patches facing the cell), so
+  most unregistrable views cost no scan; those that still fail are re-voted, as in the report.
+* **The report's conditions.** On the block and the YCB boxes, two roughly opposed views
+  give a good grasp: the seed strategy needs exactly the oracle's 2 views from every initial
+  view (the report: 6 of 8 block runs within 2); random needs 2.6-3.1 on average. Here the
+  choice of the first next view is all that matters.
+* **Where the seed strategy loses to random** (bunny scans, potted meat can; by 0.1-0.3
+  views): the vote asks for the view most opposite the patches, which is the view sharing
+  least with the model. When the overlap prediction lets such a view through and ICP then
+  rejects it (n/30 or facing check), the scan is wasted; random picks are more often
+  neighbours that register, and on these objects (many opposable patches, a 0.75 threshold)
+  a neighbouring view often completes a grasp. Raising the prediction's minimum overlap
+  from 30 to 400 patch points removed most of these rejections on the can and the bunny
+  (mean views 2.5 -> 2.0 and 2.4 -> 2.1) but made the stone worse at 100-200 points
+  (3.1 -> 3.8-4.6): we kept 30 rather than tune on the evaluation objects.
+* **Real ICP in the loop** costs the stone a view on average (seed 2.25 -> 3.1): its
+  graspable sides are seen from the horizon, whose views share little with the 45-degree
+  initial view (the report's own finding, its section 7.1).
+* **Harder conditions.** At Q >= 0.9 with mu = 1.0 the stone separates the strategies:
+  oracle 3.1, seed 7.5 (62% success), random 10.1 (46%). The seed strategy keeps voting for
+  horizon cells around the stone, where each new view adds little; the report saw the same
+  (5 views typical for its stone). At mu = 0.3 on the geodesic sphere (elevation 10-70 deg)
+  almost nothing reaches Q >= 0.9 on the stone, for any strategy (oracle 2 of 8 within its
+  search cap): the strategies do not differ because the grasp does not exist in the views.
+  With the elevation limit the bunny scan set keeps only 2 scans (top2, top3): nothing to plan.
+* **Oracle bounds.** Exhaustive over ordered view sequences up to 4 views with a node budget
+  (1500; 600 on the geodesic sphere, where the oracle is restricted to the cells nearest the
+  report's 17 directions); where it found nothing within them, its runs count as failures.
+"""
+
+
 def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) -> None:
     lines = ["# Results: the report's experiments and ours", "",
              "Regenerate with `.venv/bin/python scripts/make_results.py` (about 15-30 min "
@@ -208,6 +247,7 @@ def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) ->
                              f"{su['mean_views']:.2f} | {_q(su['mean_final_quality'])} |")
         lines += ["", f"![views to grasp, {cname}](img/views_{cname}.png)", ""]
         lines += _ordering_notes(per_obj)
+    lines += [DISCUSSION]
     path.write_text("\n".join(lines) + "\n")
 
 
