@@ -29,6 +29,7 @@ __all__ = [
     "TransportError", "RemoteError", "RequestTimeoutError", "NoResponderError",
     "ServiceUnavailableError", "QoS", "qos_for", "open_session", "wait_connected",
     "Publisher", "publish", "Subscription", "subscribe", "serve_queryable", "request",
+    "request_json",
     "AliveInfo", "AliveHandle", "declare_alive", "list_alive", "wait_for", "default_instance",
 ]
 
@@ -417,6 +418,32 @@ def request(session, key: str, msg, expected: type | None = None, timeout_s: flo
     remote = [e for e in errors if e != _ZENOH_TIMEOUT_TEXT]
     if remote:
         raise RemoteError(key, remote[0])
+    if errors:
+        raise RequestTimeoutError(key, timeout_s)
+    raise NoResponderError(key)
+
+
+def request_json(session, key: str, timeout_s: float, what: str):
+    """Query ``key`` (no payload) and return its JSON reply, decoded.
+
+    ``what`` names the answering service in errors. Raises ``TransportError`` for an error
+    reply or a reply that is not JSON, ``RequestTimeoutError`` when none came in time, and
+    ``NoResponderError`` when nobody serves ``key``.
+    """
+    import json
+
+    errors = []
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is None:
+            errors.append(_text(reply.err.payload))
+            continue
+        try:
+            return json.loads(reply.ok.payload.to_bytes())
+        except ValueError as exc:
+            raise TransportError(f"{key}: expected a JSON reply from the {what}, got "
+                                 f"{exc}") from exc
+    if errors and errors != ["Timeout"]:
+        raise TransportError(f"{key}: the {what} replied with an error: {errors[0]}")
     if errors:
         raise RequestTimeoutError(key, timeout_s)
     raise NoResponderError(key)

@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from helpers_runs import assert_same_search
 from helpers_zenoh import REPO, Proc, child_env, client_config, free_port, loopback, pid_running
 
 from common.keys import KeySpace
@@ -26,26 +27,6 @@ pytestmark = pytest.mark.integration
 K = KeySpace()
 SEED = 3
 PIPELINE = {"router", "scanner", "fusion", "grasp", "planner", "recorder"}
-
-
-def assert_same_search(result, ref, tol: float = 1e-12) -> None:
-    """Same views (ids, verdicts, rules, reasons, patch counts), same grasp and qualities.
-
-    Floats are compared to ``tol``, not bit for bit: the cores themselves are not
-    bit-reproducible (two in-process runs of the stone search in one process differ by up to
-    1.3e-15 in Q, from floating-point summation order in numpy and open3d).
-    """
-    assert [{k: v for k, v in d.items() if not isinstance(v, float)} for d in result.views] == \
-        [{k: v for k, v in d.items() if not isinstance(v, float)} for d in ref.views]
-    for got, want in zip(result.views, ref.views, strict=True):
-        for k, v in want.items():
-            if isinstance(v, float):
-                assert abs(got[k] - v) <= tol, (k, got[k], v)
-    np.testing.assert_allclose(result.quality_after, ref.quality_after, rtol=0, atol=tol)
-    assert (result.success, result.reason) == (ref.success, ref.reason)
-    np.testing.assert_allclose(result.grasp.p1, ref.grasp.p1, rtol=0, atol=tol)
-    np.testing.assert_allclose(result.grasp.p2, ref.grasp.p2, rtol=0, atol=tol)
-    assert abs(result.grasp.quality - ref.grasp.quality) <= tol
 
 
 def in_process(initial_az: float):
@@ -72,9 +53,14 @@ def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stack")
     ep = loopback(free_port())
     config = tmp / "up.toml"
+    runs = tmp / "runs"  # recordings and run logs stay out of the repository
+    log = f'"--run-log", "{runs}"'
     config.write_text(f'[router]\nendpoint = "{ep}"\n'
-                      f'[services.scanner]\nargs = ["--object", "block", "--seed", "{SEED}"]\n'
-                      f'[services.recorder]\nargs = ["--out-dir", "{tmp / "runs"}"]\n')
+                      f'[services.scanner]\nargs = ["--object", "block", "--seed", "{SEED}", '
+                      f'{log}]\n'
+                      + "".join(f'[services.{n}]\nargs = [{log}]\n'
+                                for n in ("fusion", "grasp", "planner"))
+                      + f'[services.recorder]\nargs = ["--out-dir", "{runs}"]\n')
     up = Proc(["up", "--config", str(config), "--json", "--log-level", "WARNING"],
               stdout=subprocess.PIPE)
     controller = None

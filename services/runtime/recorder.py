@@ -253,23 +253,9 @@ class _KeyedSubscription:
 # -- clients ----------------------------------------------------------------------------------
 def fetch_recordings(session, keys, timeout_s: float = 2.0) -> dict:
     """The recorder's status document; ``TransportError`` if no recorder answers."""
-    from common.transport import NoResponderError, RequestTimeoutError, TransportError
+    from common.transport import request_json
 
-    key = keys.recordings()
-    errors = []
-    for reply in session.get(key, timeout=timeout_s):
-        if reply.ok is None:
-            errors.append(reply.err.payload.to_bytes().decode("utf-8", errors="replace"))
-            continue
-        try:
-            return json.loads(reply.ok.payload.to_bytes())
-        except ValueError as exc:
-            raise TransportError(f"{key}: expected a JSON status, got {exc}") from exc
-    if errors and errors != ["Timeout"]:
-        raise TransportError(f"{key}: the recorder replied with an error: {errors[0]}")
-    if errors:
-        raise RequestTimeoutError(key, timeout_s)
-    raise NoResponderError(key)
+    return request_json(session, keys.recordings(), timeout_s, "recorder")
 
 
 def wait_recording_closed(session, keys, run_id: str, timeout_s: float = 15.0,

@@ -74,23 +74,14 @@ def fetch_views(session, keys, timeout_s: float = 5.0):
         No scanner answered (``NoResponderError``), none in time (``RequestTimeoutError``),
         or the reply was not the JSON document.
     """
-    from common.transport import NoResponderError, RequestTimeoutError, TransportError
+    from common.transport import TransportError, request_json
 
-    key = keys.scanner_views()
-    errors = []
-    for reply in session.get(key, timeout=timeout_s):
-        if reply.ok is None:
-            errors.append(reply.err.payload.to_bytes().decode("utf-8", errors="replace"))
-            continue
-        try:
-            return sphere_from_document(json.loads(reply.ok.payload.to_bytes()))
-        except ValueError as exc:  # json.JSONDecodeError is a ValueError
-            raise TransportError(f"{key}: the reply could not be used: {exc}") from exc
-    if errors and errors != ["Timeout"]:
-        raise TransportError(f"{key}: the scanner replied with an error: {errors[0]}")
-    if errors:
-        raise RequestTimeoutError(key, timeout_s)
-    raise NoResponderError(key)
+    doc = request_json(session, keys.scanner_views(), timeout_s, "scanner")
+    try:
+        return sphere_from_document(doc)
+    except ValueError as exc:
+        raise TransportError(f"{keys.scanner_views()}: the reply could not be used: "
+                             f"{exc}") from exc
 
 
 def add_args(parser: argparse.ArgumentParser) -> None:
