@@ -79,10 +79,10 @@ def stack(tmp_path_factory):
                 [sys.executable, "-m", "services.cli", "watch", "--connect", ep, "--json",
                  "--run", "stack-az0", "--timeout", "60"], cwd=REPO, env=child_env(),
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            assert "waiting for grasps" in controller.stderr.readline()
-            assert "waiting for grasps" in watcher.stderr.readline()
-            result, rrd = search(session, "stack-az0", 0.0)
-            try:
+            try:  # whatever fails below, the two subscribers must not outlive the test
+                assert "waiting for grasps" in controller.stderr.readline()
+                assert "waiting for grasps" in watcher.stderr.readline()
+                result, rrd = search(session, "stack-az0", 0.0)
                 yield {"up": up, "pids": pids, "session": session, "result": result,
                        "rrd": rrd, "controller": controller, "watcher": watcher,
                        "endpoint": ep}
