@@ -181,7 +181,7 @@ def _alive_hint(ctx: ServiceContext, service: str) -> str:
 
 def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts()) -> RunResult:
     """Run one grasp search over the network; never raises for a stage failure."""
-    from common.transport import TransportError, publish, request
+    from common.transport import TransportError, publish
     from services.planner.planner import Planner, make_strategy
     from services.scanner.main import fetch_views
 
@@ -225,8 +225,7 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
             if log is not None:
                 log.append("scan_request", {"row": int(row)}, request=scan_req)
             try:
-                scan = request(ctx.session, keys.scan_request(), scan_req, Scan,
-                               timeout_s=timeouts.scan_s)
+                scan = _request_scan(ctx, scan_req, timeouts)
             except TransportError as exc:
                 raise RunFailed(f"scanner did not capture view {scan_req.view_id}: {exc}") \
                     from exc
@@ -284,6 +283,30 @@ def _sphere_document(obj: str, sphere) -> dict:
             "ids": [int(i) for i in sphere.ids], "azimuth_deg": sphere.azimuth_deg.tolist(),
             "elevation_deg": sphere.elevation_deg.tolist(),
             "directions": sphere.directions.tolist()}
+
+
+def _request_scan(ctx: ServiceContext, scan_req: ScanRequest, timeouts: Timeouts) -> Scan:
+    """The scan of ``scan_req``, asked again while no scanner answers at all (the router
+    restarting, a link coming back) or none within ``retry_s``, up to ``scan_s`` in all.
+
+    Safe to repeat: the request id is the same, so the scanner replays the scan it took
+    instead of capturing again. A scanner's refusal (``RemoteError``) is final at once.
+    """
+    from common.transport import NoResponderError, RequestTimeoutError, request
+
+    deadline = time.monotonic() + timeouts.scan_s
+    while True:
+        left = deadline - time.monotonic()
+        try:
+            return request(ctx.session, ctx.keys.scan_request(), scan_req, Scan,
+                           timeout_s=max(0.05, min(left, timeouts.retry_s)))
+        except (NoResponderError, RequestTimeoutError) as exc:
+            if time.monotonic() >= deadline - 0.1 or ctx.stopping:
+                raise
+            ctx.log.info("run %s: request %s: %s; asking again", scan_req.run_id,
+                         scan_req.request_id, exc)
+            if isinstance(exc, NoResponderError):
+                ctx.stop_event.wait(0.1)
 
 
 def _resender(ctx: ServiceContext, scan_req: ScanRequest, timeouts: Timeouts):
