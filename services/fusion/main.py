@@ -13,7 +13,7 @@ by the transport layer and the service carries on; the run's model is left as it
 A scan of a view already fused in the run (the planner re-sending a step) is answered with the
 same report, and the cloud when it is the last view, not fused twice. With ``--run-log DIR``
 every scan and report goes to ``DIR/<run>/fusion.log``; a restarted fusion re-fuses a run's
-logged scans the first time it hears of the run (docs/reliability_replay.md).
+logged scans the first time it hears of the run (docs/reliability.md, section 2).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@
 
 A cloud the cores refuse (``ValueError``) is reported on ``<prefix>/grasp/error`` and the
 service carries on. A cloud of views already answered is answered again from memory or, after
-a restart, from ``--run-log DIR/<run>/grasp.log`` (docs/reliability_replay.md).
+a restart, from ``--run-log DIR/<run>/grasp.log`` (docs/reliability.md, section 2).
 """
 
 from __future__ import annotations

@@ -20,7 +20,7 @@ with the same request id (the scanner replays the scan; fusion and grasp answer 
 
 With ``--run-log DIR`` every step is logged to ``DIR/<run>/planner.log``; a restarted planner
 resumes each unfinished run by re-feeding the logged observations into the ``Planner``
-(docs/reliability_replay.md).
+(docs/reliability.md, section 2).
 """
 
 from __future__ import annotations
