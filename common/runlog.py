@@ -11,8 +11,11 @@ write the same file (gather the directories on one host to replay a run)::
 
 A record is ``<u32 length><u32 crc32><msgpack payload>``, the payload a map ``{kind, stamp,
 data, msgs}``: ``data`` plain JSON-like values, ``msgs`` named :mod:`common.codec` messages.
-Every record is flushed and fsync'ed before :meth:`RunLog.append` returns, so a record a
-service acted on survives ``kill -9``. A torn last record (a crash inside the write) fails
+Every record is written through to the operating system before :meth:`RunLog.append`
+returns, so a record a service acted on survives ``kill -9`` of the service (the kernel
+holds it). With ``NBV_RUN_LOG_FSYNC=1`` each record is also fsync'ed, so it survives a
+power loss too, at about 1.6 ms a record here (measured: the distributed demo run goes from
+1.32x to 1.55x the in-process time with fsync). A torn last record (a crash inside the write) fails
 its length or checksum and is dropped on reading; nothing before it is affected.
 """
 
@@ -31,7 +34,7 @@ import msgpack
 from common.codec import decode, encode
 from common.keys import check_chunk
 
-__all__ = ["RunLog", "Record", "read_records", "log_path", "run_ids", "RUN_LOG_ENV",
+__all__ = ["RunLog", "Record", "read_records", "log_path", "run_ids", "RUN_LOG_ENV", "FSYNC_ENV",
            "default_root", "MAX_RECORD_BYTES", "add_run_log_arg"]
 
 #: Environment variable naming the run-log root when ``--run-log`` is not given.
@@ -87,6 +90,10 @@ def run_ids(root: str | os.PathLike, service: str) -> list[str]:
     return [name for _, name in sorted(found)]
 
 
+#: Set to "1" to fsync every record (power-loss safety; a process crash needs only the flush).
+FSYNC_ENV = "NBV_RUN_LOG_FSYNC"
+
+
 class RunLog:
     """One service's append-only stream for one run (thread-safe).
 
@@ -98,13 +105,16 @@ class RunLog:
         One key chunk each.
     """
 
-    def __init__(self, root: str | os.PathLike, run_id: str, service: str):
+    def __init__(self, root: str | os.PathLike, run_id: str, service: str,
+                 fsync: bool | None = None):
         self.path = log_path(root, run_id, service)
+        self.fsync = os.environ.get(FSYNC_ENV) == "1" if fsync is None else bool(fsync)
         self.run_id, self.service = run_id, service
         self._lock = threading.Lock()
 
     def append(self, kind: str, data: dict | None = None, **msgs) -> None:
-        """Append one record and fsync it; ``msgs`` are messages (``None`` values skipped)."""
+        """Append one record (fsync'ed if ``self.fsync``); ``msgs`` are messages (``None``
+        values skipped)."""
         payload = msgpack.packb({"kind": str(kind), "stamp": time.time(), "data": data or {},
                                  "msgs": {k: encode(v) for k, v in msgs.items()
                                           if v is not None}}, use_bin_type=True)
@@ -114,7 +124,8 @@ class RunLog:
             with open(self.path, "ab") as f:
                 f.write(frame)
                 f.flush()
-                os.fsync(f.fileno())
+                if self.fsync:
+                    os.fsync(f.fileno())
 
     def records(self) -> list[Record]:
         """Everything logged so far (``[]`` when nothing was)."""
