@@ -145,18 +145,23 @@ def log_scan(rec, scan, view_index: int, T_world_sensor=None) -> None:
                                              radii=0.5 * scan.spacing_m))
 
 
-def log_fused(rec, fused) -> None:
-    """The fused model at ``world/fused``, each point coloured by its view direction."""
+def log_fused(rec, fused, view_index: int | None = None) -> None:
+    """The fused model at ``world/fused``, each point coloured by its view direction.
+
+    ``view_index``: the scan (0-based, rejected scans included) this cloud follows, the
+    ``view`` timeline of :func:`log_scan`; default: its registered view count - 1.
+    """
     import rerun as rr
-    _set_times(rec, len(fused.views) - 1, fused.stamp)
+    _set_times(rec, len(fused.views) - 1 if view_index is None else view_index, fused.stamp)
     colors = ((np.asarray(fused.view_dirs) + 1.0) * 127.5).astype(np.uint8)
     rec.log("world/fused", rr.Points3D(fused.points, colors=colors, radii=0.0008))
 
 
-def log_patches(rec, patches, normal_length_m: float = 0.01) -> None:
+def log_patches(rec, patches, normal_length_m: float = 0.01,
+                view_index: int | None = None) -> None:
     """Patch centres (sized by point count) and normals (``normal_length_m`` long)."""
     import rerun as rr
-    _set_times(rec, patches.n_views - 1, None)
+    _set_times(rec, patches.n_views - 1 if view_index is None else view_index, None)
     n = len(patches.centres)
     colors = _PALETTE[np.arange(n) % len(_PALETTE)]
     sizes = 0.001 + 0.002 * np.sqrt(np.asarray(patches.n_points, dtype=np.float64)
@@ -172,10 +177,11 @@ def _grasp_strip(g, finger_m: float) -> np.ndarray:
     return np.stack([g.p1 + g.n1 * finger_m, g.p1, g.p2, g.p2 + g.n2 * finger_m])
 
 
-def log_grasps(rec, grasp_set, finger_m: float = 0.01) -> None:
+def log_grasps(rec, grasp_set, finger_m: float = 0.01, view_index: int | None = None) -> None:
     """All candidates coloured by quality, the best one thicker; ``grasp/best_quality``."""
     import rerun as rr
-    _set_times(rec, grasp_set.n_views - 1, grasp_set.stamp)
+    _set_times(rec, grasp_set.n_views - 1 if view_index is None else view_index,
+               grasp_set.stamp)
     grasps = list(grasp_set.grasps)
     q = np.array([g.quality for g in grasps], dtype=np.float64)
     strips = [_grasp_strip(g, finger_m) for g in grasps]
@@ -208,7 +214,7 @@ def log_decision(rec, decision, sphere_directions, radius_m: float = 0.3) -> Non
     if d.shape != (len(ids), 3):
         raise ValueError(f"sphere_directions: expected shape ({len(ids)}, 3) for "
                          f"{len(ids)} cells, got {d.shape}")
-    _set_times(rec, decision.step, None)
+    _set_times(rec, decision.step - 1, None)  # decided after scan step-1 (0-based)
     votes = np.asarray(decision.votes, dtype=np.float64)
     w = votes / votes.max() if votes.size and votes.max() > 0 else np.zeros_like(votes)
     colors = (_GREY + (_HOT - _GREY) * w[:, None]).astype(np.uint8)
@@ -307,14 +313,14 @@ class Recorder:
     def log_scan(self, scan, view_index: int, T_world_sensor=None) -> None:
         log_scan(self.rec, scan, view_index, T_world_sensor)
 
-    def log_fused(self, fused) -> None:
-        log_fused(self.rec, fused)
+    def log_fused(self, fused, view_index: int | None = None) -> None:
+        log_fused(self.rec, fused, view_index)
 
-    def log_patches(self, patches) -> None:
-        log_patches(self.rec, patches)
+    def log_patches(self, patches, view_index: int | None = None) -> None:
+        log_patches(self.rec, patches, view_index=view_index)
 
-    def log_grasps(self, grasp_set) -> None:
-        log_grasps(self.rec, grasp_set)
+    def log_grasps(self, grasp_set, view_index: int | None = None) -> None:
+        log_grasps(self.rec, grasp_set, view_index=view_index)
 
     def log_decision(self, decision, sphere_directions) -> None:
         log_decision(self.rec, decision, sphere_directions)
@@ -344,13 +350,13 @@ class NullRecorder:
     def log_scan(self, scan, view_index: int, T_world_sensor=None) -> None:
         pass
 
-    def log_fused(self, fused) -> None:
+    def log_fused(self, fused, view_index: int | None = None) -> None:
         pass
 
-    def log_patches(self, patches) -> None:
+    def log_patches(self, patches, view_index: int | None = None) -> None:
         pass
 
-    def log_grasps(self, grasp_set) -> None:
+    def log_grasps(self, grasp_set, view_index: int | None = None) -> None:
         pass
 
     def log_decision(self, decision, sphere_directions) -> None:

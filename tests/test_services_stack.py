@@ -14,7 +14,16 @@ import time
 import numpy as np
 import pytest
 from helpers_runs import assert_same_search
-from helpers_zenoh import REPO, Proc, child_env, client_config, free_port, loopback, pid_running
+from helpers_zenoh import (
+    REPO,
+    Proc,
+    child_env,
+    client_config,
+    free_port,
+    loopback,
+    pid_running,
+    wait_until,
+)
 
 from common.keys import KeySpace
 from common.messages import ErrorReport, RunRequest, Scan
@@ -48,6 +57,17 @@ def search(session, run_id: str, initial_az: float):
     return result, wait_recording_closed(session, K, run_id, 20)
 
 
+def wait_subscribed(session, keys, timeout_s: float = 15.0) -> None:
+    """Block until some subscriber matches each key (as the router sees it)."""
+    pubs = [session.declare_publisher(k) for k in keys]
+    try:
+        wait_until(lambda: all(p.matching_status.matching for p in pubs), timeout_s,
+                   what=f"a subscriber on {keys}")
+    finally:
+        for p in pubs:
+            p.undeclare()
+
+
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("stack")
@@ -71,23 +91,31 @@ def stack(tmp_path_factory):
         assert set(pids) == PIPELINE
         with open_session(client_config(ep), wait_connected_s=10) as session:
             wait_ready(session, K, 60)
-            controller = subprocess.Popen(
-                [sys.executable, str(REPO / "examples" / "robot_controller.py"), "--connect", ep],
-                cwd=REPO, env=child_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                text=True)
             watcher = subprocess.Popen(
                 [sys.executable, "-m", "services.cli", "watch", "--connect", ep, "--json",
                  "--run", "stack-az0", "--timeout", "60"], cwd=REPO, env=child_env(),
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            controller = None
             try:  # whatever fails below, the two subscribers must not outlive the test
-                assert "waiting for grasps" in controller.stderr.readline()
                 assert "waiting for grasps" in watcher.stderr.readline()
+                # Subscriptions reach the router asynchronously: wait until the router knows
+                # each subscriber before the search starts (only the watcher matches its run
+                # so far; only the controller, which listens to every run, matches "probe").
+                wait_subscribed(session, [K.best_grasp("stack-az0"), K.result("stack-az0")])
+                controller = subprocess.Popen(
+                    [sys.executable, str(REPO / "examples" / "robot_controller.py"),
+                     "--connect", ep], cwd=REPO, env=child_env(), stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE, text=True)
+                assert "waiting for grasps" in controller.stderr.readline()
+                wait_subscribed(session, [K.best_grasp("probe"), K.result("probe")])
                 result, rrd = search(session, "stack-az0", 0.0)
                 yield {"up": up, "pids": pids, "session": session, "result": result,
                        "rrd": rrd, "controller": controller, "watcher": watcher,
                        "endpoint": ep}
             finally:
                 for p in (controller, watcher):
+                    if p is None:
+                        continue
                     if p.poll() is None:
                         p.kill()
                     p.wait()

@@ -27,6 +27,7 @@ import queue
 import signal
 import socket
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass, replace
@@ -398,7 +399,12 @@ def watch(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
+    best_shown = {"quality": -1.0, "event": threading.Event()}
+
     def show(kind: str, grasp, extra: dict) -> None:
+        if kind == "improved" and grasp is not None:
+            best_shown["quality"] = max(best_shown["quality"], grasp.quality)
+            best_shown["event"].set()
         if args.json:
             print(json.dumps({"kind": kind, **extra, "grasp": _grasp_json(grasp)}), flush=True)
         elif grasp is None:
@@ -408,13 +414,13 @@ def watch(args: argparse.Namespace) -> int:
 
     results: queue.Queue = queue.Queue()
     try:
-        return _watch(args, keys, results, show, stop)
+        return _watch(args, keys, results, show, stop, best_shown)
     except TransportError as exc:
         print(f"nbv watch: error: {exc}", file=sys.stderr)
         return 1
 
 
-def _watch(args, keys, results, show, stop) -> int:
+def _watch(args, keys, results, show, stop, best_shown) -> int:
     from common.messages import Grasp, RunResult
     from common.transport import open_session, subscribe
     from common.zenoh_config import config_from_args
@@ -434,6 +440,14 @@ def _watch(args, keys, results, show, stop) -> int:
                     print(f"nbv watch: no result within {args.timeout:g} s", file=sys.stderr)
                     return 1
                 continue
+            # The best-grasp and result keys are separate subscriptions, each with its own
+            # worker, so the last improvement (published just before the result) may still be
+            # on its way: give it a moment, so that "improved" lines always precede "final".
+            grace = time.monotonic() + 1.0
+            while r.grasp is not None and best_shown["quality"] < r.grasp.quality \
+                    and time.monotonic() < grace:
+                best_shown["event"].wait(0.05)
+                best_shown["event"].clear()
             show("final", r.grasp, {"run_id": r.run_id, "success": r.success,
                                     "reason": r.reason, "views": len(r.views)})
             return 0 if r.success else 1

@@ -171,13 +171,13 @@ class RecorderState:
                 rl.log_scan(rec, scan, k, T_world_sensor=msg.T_world_sensor)
             rl.log_registration(rec, msg, k)
         elif isinstance(msg, m.FusedCloud):
-            rl.log_fused(rec, msg)
+            rl.log_fused(rec, msg, view_index=len(run.scans) - 1)
             run.cloud_stamp = msg.stamp
             _timing(rec, "fusion", run.scan_stamp, msg.stamp)
         elif isinstance(msg, m.Patches):
-            rl.log_patches(rec, msg)
+            rl.log_patches(rec, msg, view_index=len(run.scans) - 1)
         elif isinstance(msg, m.GraspSet):
-            rl.log_grasps(rec, msg)
+            rl.log_grasps(rec, msg, view_index=len(run.scans) - 1)
             run.grasps_stamp = msg.stamp
             _timing(rec, "grasp", run.cloud_stamp, msg.stamp)
         elif isinstance(msg, m.ViewDecision):
