@@ -86,3 +86,33 @@ def test_excluded_views_are_not_chosen_and_no_vote_policy():
     assert none.chosen is None
     allseen = vote(normals, S.directions, seen=range(17))
     assert allseen.chosen is None and "no unseen" in allseen.reason
+
+
+def test_feasible_mask_removes_cells_for_this_round_only():
+    normals = np.tile([1.0, 0, 0], (10, 1))
+    feasible = np.ones(len(S), dtype=bool)
+    feasible[row(180, 0)] = False
+    r = vote(normals, S.directions, seen=[row(0, 45)], feasible=feasible)
+    assert r.chosen != row(180, 0) and not r.candidates[row(180, 0)]
+    # not counted as visited: the proximity division of its neighbours is unchanged
+    full = vote(normals, S.directions, seen=[row(0, 45)])
+    assert r.scores[row(135, 0)] == full.scores[row(135, 0)]
+
+
+def test_planner_skips_views_predicted_not_to_overlap():
+    from common import messages as m
+    from services.planner.planner import LoopParams, Planner, make_strategy
+
+    ok = m.RegistrationReport(view_id=1, accepted=True, reason="", rule="first", n_points=10,
+                              correspondences=0, mean_error_mm=None, fitness=0.0,
+                              T_world_sensor=np.eye(4))
+    # Patches on the top (z) and the +x face, as seen from az 0 / el 45: the vote wants the
+    # horizon cell at az 180, which sees neither face, so it cannot register.
+    normals = np.vstack([np.tile([0, 0, 1.0], (20, 1)), np.tile([1.0, 0, 0], (40, 1))])
+    sizes = np.full(60, 19)
+    with_prediction = Planner(S, make_strategy("seed", LoopParams()), LoopParams())
+    d = with_prediction.observe(row(0, 45), ok, normals, None, sizes)
+    assert d.next_row == row(180, 45)  # sees the top face again, and the -x face
+    without = Planner(S, make_strategy("seed", LoopParams()),
+                      LoopParams(predict_overlap=False))
+    assert without.observe(row(0, 45), ok, normals, None, sizes).next_row == row(180, 0)
