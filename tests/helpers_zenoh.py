@@ -50,6 +50,16 @@ def wait_until(predicate, timeout_s: float, interval_s: float = 0.05, what: str 
         time.sleep(interval_s)
 
 
+def proc_stats():
+    """``(pid, state, ppid, pgid)`` of every live process, from /proc (no psutil here)."""
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except (FileNotFoundError, ProcessLookupError):
+            continue
+        yield int(stat.parent.name), fields[0], int(fields[1]), int(fields[2])
+
+
 def pid_running(pid: int) -> bool:
     """Whether ``pid`` is a live (non-zombie) process."""
     try:

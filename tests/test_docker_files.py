@@ -22,7 +22,16 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers_zenoh import REPO, Proc, child_env, free_port, loopback, pid_running, wait_until
+from helpers_zenoh import (
+    REPO,
+    Proc,
+    child_env,
+    free_port,
+    loopback,
+    pid_running,
+    proc_stats,
+    wait_until,
+)
 
 DOCKER = REPO / "docker"
 SERVICES = {"router", "scanner", "fusion", "grasp", "planner", "recorder", "viewer"}
@@ -273,15 +282,7 @@ def test_the_compose_commands_start_on_loopback_and_run_a_search(compose, tmp_pa
 
 
 def _group_members(pgid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-        if int(fields[2]) == pgid and fields[0] not in ("Z", "X"):
-            out.append(int(stat.parent.name))
-    return out
+    return [pid for pid, state, _, g in proc_stats() if g == pgid and state not in ("Z", "X")]
 
 
 def test_pyyaml_reads_compose_the_same_way(compose):

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers_zenoh import REPO, child_env, pid_running, wait_until
+from helpers_zenoh import REPO, child_env, pid_running, proc_stats, wait_until
 
 pytestmark = pytest.mark.integration
 
@@ -23,15 +23,7 @@ def nbv(*args: str, **kw) -> subprocess.Popen:
 
 
 def children_of(pid: int) -> list[int]:
-    out = []
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except (FileNotFoundError, ProcessLookupError):
-            continue
-        if int(fields[1]) == pid:
-            out.append(int(stat.parent.name))
-    return out
+    return [p for p, _, ppid, _ in proc_stats() if ppid == pid]
 
 
 def test_demo_json_finds_a_grasp_prints_it_and_its_recording(tmp_path):

@@ -155,8 +155,9 @@ def setup(ctx: ServiceContext) -> None:
     def on_result(result: RunResult) -> None:
         if states.forget(result.run_id):
             ctx.log.debug("run %s ended; model forgotten", result.run_id)
-        if root is not None and RunLog(root, result.run_id, "fusion").exists():
-            RunLog(root, result.run_id, "fusion").append("end", {"success": result.success})
+        log = None if root is None else RunLog(root, result.run_id, "fusion")
+        if log is not None and log.exists():
+            log.append("end", {"success": result.success})
 
     ctx.subscribe(ctx.keys.scans(), on_scan, Scan)
     ctx.subscribe(ctx.keys.result(), on_result, RunResult)

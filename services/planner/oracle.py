@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from common.viewsphere import make_view_sphere
 from services.planner.loop import SearchTrace, run_search
 from services.planner.pipeline import PerceptionParams, grasp_set_message, perceive
-from services.planner.planner import FixedStrategy, LoopParams, rescore
+from services.planner.planner import FixedStrategy, LoopParams, best_so_far
 
 __all__ = ["OracleResult", "oracle_search", "default_candidates"]
 
@@ -49,16 +49,6 @@ def default_candidates(sphere) -> list[int]:
     return rows
 
 
-def _best_quality(prev_best, grasp_set, loop: LoopParams):
-    cands = []
-    if grasp_set is not None and grasp_set.grasps:
-        cands.append(grasp_set.grasps[0])
-    if prev_best is not None and loop.earlier_grasps != "drop":
-        cands.append(rescore(prev_best, grasp_set.centroid, grasp_set.max_radius_m)
-                     if loop.earlier_grasps == "rescore" and grasp_set is not None else prev_best)
-    return max(cands, key=lambda g: g.quality) if cands else None
-
-
 def oracle_search(scanner, initial_row: int, loop: LoopParams = LoopParams(),
                   perception: PerceptionParams = PerceptionParams(), max_depth: int = 4,
                   node_budget: int = 4000, candidate_rows=None, run_id: str = "oracle"
@@ -78,7 +68,7 @@ def oracle_search(scanner, initial_row: int, loop: LoopParams = LoopParams(),
             return None
         gs = grasp_set_message(run_id, n_views, res.state.points.shape[0],
                                res.patches.centres.shape[0], res.evaluation, 1)
-        return res.state, _best_quality(best, gs, loop)
+        return res.state, best_so_far(best, gs, loop.earlier_grasps)
 
     nodes = 1
     first = step(None, None, initial_row, 1)

@@ -79,6 +79,19 @@ def rescore(grasp: m.Grasp, centroid: np.ndarray, max_radius: float) -> m.Grasp:
                                quality=float((grasp.q_friction + qd) / 2.0))
 
 
+def best_so_far(previous: m.Grasp | None, grasps: m.GraspSet | None,
+                earlier_grasps: str) -> m.Grasp | None:
+    """The best grasp after one more scan: the new cloud's best and (unless ``"drop"``)
+    the previous best, re-scored against the new cloud for ``"rescore"``."""
+    cands = []
+    if grasps is not None and grasps.grasps:
+        cands.append(grasps.grasps[0])
+    if previous is not None and earlier_grasps != "drop":
+        cands.append(rescore(previous, grasps.centroid, grasps.max_radius_m)
+                     if earlier_grasps == "rescore" and grasps is not None else previous)
+    return max(cands, key=lambda g: g.quality) if cands else None
+
+
 class SeedStrategy:
     """The report's vote (chapter 6)."""
 
@@ -204,7 +217,7 @@ class Planner:
                                  else np.asarray(normals, dtype=np.float64))
             self.last_sizes = (np.ones(self.last_normals.shape[0]) if patch_points is None
                                else np.asarray(patch_points, dtype=np.float64))
-            self._update_best(grasps)
+            self.best = best_so_far(self.best, grasps, self.params.earlier_grasps)
             record["patches"] = int(self.last_normals.shape[0])
         else:
             self.excluded.append(row)
@@ -253,18 +266,6 @@ class Planner:
         cand[self.excluded] = False
         # If no candidate is predicted to register, predict nothing rather than stop.
         return ok if (ok & cand).any() else None
-
-    def _update_best(self, grasps: m.GraspSet | None) -> None:
-        cands = []
-        if grasps is not None and grasps.grasps:
-            cands.append(grasps.grasps[0])
-        if self.best is not None and self.params.earlier_grasps != "drop":
-            if self.params.earlier_grasps == "rescore" and grasps is not None:
-                cands.append(rescore(self.best, grasps.centroid, grasps.max_radius_m))
-            else:
-                cands.append(self.best)
-        self.best = max(cands, key=lambda g: g.quality) if cands else (
-            None if self.params.earlier_grasps == "drop" else self.best)
 
     def _finish(self, success: bool, reason: str, message=None) -> Decision:
         self.finished = Decision(None, True, success, reason, message)
