@@ -10,6 +10,7 @@ names the message, the field, what was expected and what arrived.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import re
 import types
@@ -55,6 +56,8 @@ MAX_RUN_ID_CHARS = 128
 KEY_CHUNK_FIELDS = ("run_id",)
 
 MESSAGE_TYPES: dict[str, type] = {}
+#: The registered classes (a set, for the codec's type tests).
+_CLASSES: set[type] = set()
 
 
 class DecodeError(ValueError):
@@ -76,6 +79,7 @@ def register(cls):
     """Class decorator: make ``cls`` a frozen, registered message type."""
     cls = dataclasses.dataclass(frozen=True, eq=False)(cls)
     MESSAGE_TYPES[cls.__name__] = cls
+    _CLASSES.add(cls)
     cls.SCHEMA_VERSION = SCHEMA_VERSION
     return cls
 
@@ -131,7 +135,7 @@ def check_run_id(value, where: str = "run_id") -> str:
 
 def _check_array(arr: np.ndarray, where: str, spec) -> np.ndarray:
     dtype, shape, finite, _ = spec
-    if arr.dtype.str != np.dtype(dtype).str:
+    if arr.dtype.str != dtype:  # array_field stores np.dtype(...).str
         raise DecodeError(f"{where}: expected dtype {np.dtype(dtype)}, got {arr.dtype}")
     if arr.ndim != len(shape) or any(s is not None and s != a
                                      for s, a in zip(shape, arr.shape, strict=True)):
@@ -146,67 +150,148 @@ def _check_array(arr: np.ndarray, where: str, spec) -> np.ndarray:
     return arr
 
 
-def _hint_ok(value, hint) -> bool:
+def _is_float(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+        math.isfinite(float(value))
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _anything(value) -> bool:
+    return True
+
+
+@functools.cache
+def _checker(hint):
+    """``value -> bool``: does ``value`` fit the type hint ``hint`` (built once per hint)."""
     origin = typing.get_origin(hint)
     if hint is typing.Any:
-        return True
+        return _anything
     if origin in (typing.Union, types.UnionType):
-        return any(_hint_ok(value, h) for h in typing.get_args(hint))
+        subs = tuple(_checker(h) for h in typing.get_args(hint))
+        return lambda value: any(c(value) for c in subs)
     if hint is type(None):
-        return value is None
+        return lambda value: value is None
     if hint is float:
-        return isinstance(value, (int, float)) and not isinstance(value, bool) and \
-            math.isfinite(float(value))
+        return _is_float
     if hint is int:
-        return isinstance(value, int) and not isinstance(value, bool)
+        return _is_int
     if hint is bool:
-        return isinstance(value, bool)
+        return lambda value: isinstance(value, bool)
     if hint is str:
-        return isinstance(value, str)
+        return lambda value: isinstance(value, str)
     if origin in (list, tuple):
-        return isinstance(value, (list, tuple)) and all(
-            _hint_ok(v, (typing.get_args(hint) or (typing.Any,))[0]) for v in value)
+        inner = _checker((typing.get_args(hint) or (typing.Any,))[0])
+        if inner is _anything:
+            return lambda value: isinstance(value, (list, tuple))
+        return lambda value: isinstance(value, (list, tuple)) and all(inner(v) for v in value)
     if origin is dict or hint is dict:
-        return isinstance(value, dict)
+        return lambda value: isinstance(value, dict)
     if isinstance(hint, type) and hint.__name__ in MESSAGE_TYPES:
-        return isinstance(value, hint)
-    return True
+        return lambda value: isinstance(value, hint)
+    return _anything
+
+
+def _hint_ok(value, hint) -> bool:
+    return _checker(hint)(value)
+
+
+def _loose(hint) -> bool:
+    """Whether a value of ``hint`` may hold a message that is not named in it (``Any``, a bare
+    ``list``/``tuple``/``dict``, an unknown class): validated by looking, as before."""
+    if hint is typing.Any or hint in (list, tuple, dict, object):
+        return True
+    args = typing.get_args(hint)
+    if not args:
+        return not (hint in (float, int, bool, str, type(None)) or
+                    (isinstance(hint, type) and hint.__name__ in MESSAGE_TYPES))
+    return any(_loose(a) for a in args if a is not Ellipsis)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Field:
+    """What the codec needs of one message field, worked out once per class."""
+
+    name: str
+    array: tuple | None   # array_field's (dtype str, shape, finite, optional)
+    hint: object
+    check: object         # _checker(hint)
+    nested: str | None    # the message type named in the hint (_nested_type)
+    origin: object        # typing.get_origin(hint)
+    key_chunk: bool       # in KEY_CHUNK_FIELDS
+    recurse: bool         # validate() looks inside the value for messages
+    has_default: bool
+
+
+@functools.cache
+def _fields(cls) -> tuple[_Field, ...]:
+    """The :class:`_Field` plan of a message class. Resolving the string annotations and the
+    hints' checks once, not per message, is most of what validating small messages costs (a
+    GraspSet of 20 grasps: 3.1 ms to encode before, see docs/deploy.md "Transport cost")."""
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        nested = _nested_type(hint)
+        out.append(_Field(f.name, f.metadata.get("array"), hint, _checker(hint), nested,
+                          typing.get_origin(hint), f.name in KEY_CHUNK_FIELDS,
+                          nested is not None or _loose(hint),
+                          f.default is not dataclasses.MISSING))
+    return tuple(out)
+
+
+@functools.cache
+def _field_names(cls) -> tuple[str, ...]:
+    return tuple(f.name for f in dataclasses.fields(cls))
+
+
+def _is_message(value) -> bool:
+    return type(value) in _CLASSES or (dataclasses.is_dataclass(value)
+                                       and not isinstance(value, type))
 
 
 def validate(msg) -> None:
     """Validate an in-memory message (the same checks decoding makes)."""
     cls = type(msg)
-    hints = typing.get_type_hints(cls)
-    for f in dataclasses.fields(cls):
+    for f in _fields(cls):
         value = getattr(msg, f.name)
-        where = f"{cls.__name__}.{f.name}"
-        spec = f.metadata.get("array")
+        spec = f.array
         if spec is not None:
             if value is None and spec[3]:
                 continue
             if not isinstance(value, np.ndarray):
-                raise DecodeError(f"{where}: expected an array, got {_describe(value)}")
-            _check_array(value, where, spec)
-        elif not _hint_ok(value, hints[f.name]):
-            raise DecodeError(f"{where}: expected {hints[f.name]}, got {_describe(value)}")
-        elif f.name in KEY_CHUNK_FIELDS:
-            check_run_id(value, where)
-        else:
+                raise DecodeError(f"{cls.__name__}.{f.name}: expected an array, got "
+                                  f"{_describe(value)}")
+            _check_array(value, f"{cls.__name__}.{f.name}", spec)
+        elif not f.check(value):
+            raise DecodeError(f"{cls.__name__}.{f.name}: expected {f.hint}, got "
+                              f"{_describe(value)}")
+        elif f.key_chunk:
+            check_run_id(value, f"{cls.__name__}.{f.name}")
+        elif f.recurse:
             for sub in (value if isinstance(value, (list, tuple)) else (value,)):
-                if dataclasses.is_dataclass(sub) and not isinstance(sub, type):
+                if _is_message(sub):
                     validate(sub)
 
 
+#: Values ``_to_wire`` hands to msgpack unchanged.
+_PLAIN = frozenset((int, float, str, bool, type(None), bytes))
+
+
 def _to_wire(value):
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {"type": type(value).__name__, "v": SCHEMA_VERSION,
-                "f": {f.name: _to_wire(getattr(value, f.name))
-                      for f in dataclasses.fields(value)}}
+    t = type(value)
+    if t in _PLAIN:
+        return value
     if isinstance(value, np.ndarray):
         arr = np.ascontiguousarray(value)
         if arr.dtype.byteorder == ">":
             arr = arr.astype(arr.dtype.newbyteorder("<"))
         return {"nd": arr.dtype.str, "s": list(arr.shape), "b": arr.tobytes()}
+    if _is_message(value):
+        return {"type": t.__name__, "v": SCHEMA_VERSION,
+                "f": {name: _to_wire(getattr(value, name)) for name in _field_names(t)}}
     if isinstance(value, (list, tuple)):
         return [_to_wire(v) for v in value]
     if isinstance(value, dict):
@@ -270,40 +355,40 @@ def _from_wire(obj, expected: str | None = None, where: str = "message"):
     if not isinstance(fields, dict):
         raise DecodeError(f"{name}: expected a field map, got {_describe(fields)}")
     cls = MESSAGE_TYPES[name]
-    hints = typing.get_type_hints(cls)
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(fields) - set(known)
+    plan = _fields(cls)
+    known = {f.name for f in plan}
+    unknown = set(fields) - known
     if unknown:
         raise DecodeError(f"{name}: unexpected field(s) {sorted(map(str, unknown))}")
     kwargs = {}
-    for fname, f in known.items():
-        w = f"{name}.{fname}"
+    for f in plan:
+        fname = f.name
         if fname not in fields:
-            if f.default is not dataclasses.MISSING:
+            if f.has_default:
                 continue
-            raise DecodeError(f"{w}: expected a value, the field is missing")
+            raise DecodeError(f"{name}.{fname}: expected a value, the field is missing")
         value = fields[fname]
-        spec = f.metadata.get("array")
+        spec = f.array
         if spec is not None:
             kwargs[fname] = (None if (value is None and spec[3])
-                             else _array_from_wire(value, w, spec))
+                             else _array_from_wire(value, f"{name}.{fname}", spec))
             continue
-        hint = hints[fname]
-        sub = _nested_type(hint)
+        hint, sub = f.hint, f.nested
         if sub is not None and value is not None:
-            if typing.get_origin(hint) in (list, tuple):
+            w = f"{name}.{fname}"
+            if f.origin in (list, tuple):
                 if not isinstance(value, list):
                     raise DecodeError(f"{w}: expected a list of {sub}, got {_describe(value)}")
                 kwargs[fname] = [_from_wire(v, sub, f"{w}[{i}]") for i, v in enumerate(value)]
             else:
                 kwargs[fname] = _from_wire(value, sub, w)
             continue
-        if isinstance(value, list) and typing.get_origin(hint) is tuple:
+        if isinstance(value, list) and f.origin is tuple:
             value = tuple(value)
-        if not _hint_ok(value, hint):
-            raise DecodeError(f"{w}: expected {hint}, got {_describe(value)}")
-        if fname in KEY_CHUNK_FIELDS:
-            check_run_id(value, w)
+        if not f.check(value):
+            raise DecodeError(f"{name}.{fname}: expected {hint}, got {_describe(value)}")
+        if f.key_chunk:
+            check_run_id(value, f"{name}.{fname}")
         kwargs[fname] = value
     try:
         return cls(**kwargs)

@@ -53,6 +53,11 @@ class SupervisorSpec:
     restart_window_s: float = 60.0
     restart_delay_s: float = 0.1
     restart_delay_max_s: float = 5.0
+    #: Compute threads of each child (``OMP_NUM_THREADS``, ``OPENBLAS_NUM_THREADS``,
+    #: ``MKL_NUM_THREADS``; a variable already set in the environment wins); 0: the
+    #: libraries' defaults (one thread per core in each process). One keeps the processes of
+    #: one host from spinning on each other's cores: docs/deploy.md, "Transport cost".
+    threads: int = 1
 
 
 @dataclass(frozen=True)
@@ -154,7 +159,7 @@ def _from_dict(data: dict) -> NbvConfig:
     s = _take(top.get("supervisor", {}), "supervisor",
               {"grace_s": seconds, "ready_timeout_s": seconds, "entry_module": str,
                "restart": str, "restart_max": int, "restart_window_s": seconds,
-               "restart_delay_s": seconds, "restart_delay_max_s": seconds})
+               "restart_delay_s": seconds, "restart_delay_max_s": seconds, "threads": int})
     d = SupervisorSpec()
     supervisor = SupervisorSpec(
         grace_s=float(s.get("grace_s", d.grace_s)),
@@ -164,7 +169,8 @@ def _from_dict(data: dict) -> NbvConfig:
         restart_max=s.get("restart_max", d.restart_max),
         restart_window_s=float(s.get("restart_window_s", d.restart_window_s)),
         restart_delay_s=float(s.get("restart_delay_s", d.restart_delay_s)),
-        restart_delay_max_s=float(s.get("restart_delay_max_s", d.restart_delay_max_s)))
+        restart_delay_max_s=float(s.get("restart_delay_max_s", d.restart_delay_max_s)),
+        threads=s.get("threads", d.threads))
     if not 0.0 < supervisor.grace_s <= 10.0:
         raise ValueError(f"supervisor.grace_s: expected seconds in (0, 10], "
                          f"got {supervisor.grace_s}")
@@ -181,6 +187,9 @@ def _from_dict(data: dict) -> NbvConfig:
         raise ValueError(f"supervisor.restart_delay_s, restart_delay_max_s: expected seconds "
                          f"with 0 <= restart_delay_s <= restart_delay_max_s, got "
                          f"{supervisor.restart_delay_s} and {supervisor.restart_delay_max_s}")
+    if not 0 <= supervisor.threads <= 1024:
+        raise ValueError(f"supervisor.threads: expected a count in [0, 1024] (0: the "
+                         f"libraries' defaults), got {supervisor.threads}")
     services = {}
     for name, table in _take(top.get("services", {}), "services",
                              {k: dict for k in top.get("services", {})}).items():

@@ -343,6 +343,8 @@ def run(name: str, args: argparse.Namespace, setup: SetupFn | None = None, *,
     # "error" unless RUST_LOG asks for more, as zenoh-python's examples do.
     zenoh.init_log_from_env_or("error")
     log = configure_logging(args.log_level, name)
+    from common.trace import set_process_name
+    set_process_name(name)  # this process's lines of $NBV_TRACE (common.trace)
     stop = threading.Event()
     install_stop_handlers(stop, log)
     version = version or package_version()

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from common.codec import DecodeError, decode, encode
 from common.keys import KeySpace, check_chunk
 from common.messages import ErrorReport, now
+from common.trace import event as _trace
 from common.zenoh_config import zenoh_error_text
 
 __all__ = [
@@ -33,7 +34,7 @@ __all__ = [
     "new_counts", "decode_sample",
     "request_json",
     "AliveInfo", "AliveHandle", "CURRENT_RUN_S", "declare_alive", "list_alive", "wait_for",
-    "default_instance",
+    "AliveWatch", "default_instance",
 ]
 
 log = logging.getLogger("nbv.transport")
@@ -266,7 +267,10 @@ def publish(session, key: str, msg, *, remote_only: bool = False) -> None:
     kwargs = qos_for(msg).zenoh_kwargs()
     if remote_only:
         kwargs["allowed_destination"] = zenoh.Locality.REMOTE
-    session.put(key, encode(msg), encoding=_encoding(type(msg).__name__), **kwargs)
+    _trace("pub.enc", key)
+    data = encode(msg)
+    session.put(key, data, encoding=_encoding(type(msg).__name__), **kwargs)
+    _trace("pub.done", key)
 
 
 def _report(session, error_key: str | None, service: str, key: str, text: str,
@@ -388,8 +392,10 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
             return
         if key_filter is not None and not key_filter(key):
             return
+        _trace("sub.recv", key)
         try:
             msg = decode_sample(sample.payload.to_bytes(), expected)
+            _trace("sub.decoded", key)
         except DecodeError as exc:
             _count(counts, "rejected")
             _report(session, error_key, service, key, f"rejected a sample: {exc}", "rejected")
@@ -404,6 +410,7 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
                     f"handler failed on a {type(msg).__name__}: {type(exc).__name__}: {exc}",
                     "failed", msg)
             return
+        _trace("sub.handled", key)
         _count(counts, "handled")
 
     sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
@@ -441,6 +448,7 @@ def serve_queryable(session, key: str, handler: Callable, expected: type | None 
     last: dict = {"input": None}  # (run id, monotonic time) of the last decoded request
 
     def process(query) -> None:
+        _trace("q.recv", key)
         with query:
             payload = query.payload
             if payload is None:
@@ -471,7 +479,9 @@ def serve_queryable(session, key: str, handler: Callable, expected: type | None 
                 _report(session, error_key, service, key, text, "failed", msg)
                 query.reply_err(text, encoding=zenoh.Encoding.TEXT_PLAIN)
                 return
+            _trace("q.reply", key)
             query.reply(key, data, encoding=_encoding(type(reply).__name__))
+            _trace("q.replied", key)
             _count(counts, "handled")
 
     queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(capacity))
@@ -515,10 +525,12 @@ def request(session, key: str, msg, expected: type | None = None, timeout_s: flo
     else:
         payload, encoding = encode(msg), _encoding(type(msg).__name__)
     errors = []
+    _trace("req.send", key)
     replies = session.get(key, payload=payload, encoding=encoding, timeout=timeout_s,
                           **qos_for(msg).zenoh_kwargs())
     for reply in replies:
         if reply.ok is not None:
+            _trace("req.reply", key)
             try:
                 return decode(reply.ok.payload.to_bytes(), expected)
             except DecodeError as exc:
@@ -681,6 +693,61 @@ def list_alive(session, timeout_s: float = 1.0, *, keys: KeySpace | None = None)
                              params if isinstance(params, dict) else None,
                              runs if isinstance(runs, list) else None))
     return out
+
+
+class AliveWatch:
+    """Which services have a live instance, kept current by one liveliness subscriber
+    (``history``: tokens declared before it are reported too), so "is X up?" costs no query.
+
+    :func:`wait_for` asks the router and every instance's info queryable each time (a few ms
+    and a wake-up of every service); a service that checks before every piece of work (the
+    planner's ``--require``, once per run) watches instead.
+    """
+
+    def __init__(self, session, keys: KeySpace | None = None):
+        self.keys = keys or KeySpace()
+        self._cond = threading.Condition()
+        self._alive: dict[str, set[str]] = {}
+        self._sub = session.liveliness().declare_subscriber(self.keys.alive_all(), self._on,
+                                                            history=True)
+
+    def _on(self, sample) -> None:  # zenoh's thread: bookkeeping only
+        import zenoh
+
+        try:
+            service, instance = self.keys.parse_alive(str(sample.key_expr))
+        except ValueError:
+            return
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive.setdefault(service, set()).add(instance)
+            else:
+                self._alive.get(service, set()).discard(instance)
+            self._cond.notify_all()
+
+    def services(self) -> list[str]:
+        """Services with at least one live instance, sorted."""
+        with self._cond:
+            return sorted(s for s, inst in self._alive.items() if inst)
+
+    def wait(self, services: Iterable[str], timeout_s: float = 10.0) -> None:
+        """Return once every named service has a live instance; else, after ``timeout_s``,
+        :class:`ServiceUnavailableError` naming the missing ones (as :func:`wait_for`)."""
+        wanted = list(dict.fromkeys(services))
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while True:
+                missing = [s for s in wanted if not self._alive.get(s)]
+                if not missing:
+                    return
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    present = sorted(s for s, inst in self._alive.items() if inst)
+                    raise ServiceUnavailableError(missing, present, timeout_s)
+                self._cond.wait(left)
+
+    def close(self) -> None:
+        self._sub.undeclare()
 
 
 def wait_for(session, services: Iterable[str], timeout_s: float = 10.0, *,

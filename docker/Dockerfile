@@ -20,6 +20,10 @@ COPY docker/router.json5 /etc/nbv/router.json5
 # Recordings (nbv serve recorder --out-dir /runs); mount a host folder here.
 VOLUME ["/runs"]
 ENV PYTHONUNBUFFERED=1
+# One compute thread per service process, as `nbv up` gives its children (supervisor.threads):
+# idle OpenMP/BLAS threads spin on the cores the other services of the host need
+# (docs/deploy.md, "Transport cost"); scale a service with more workers instead.
+ENV OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1
 
 ENTRYPOINT ["nbv"]
 CMD ["--help"]

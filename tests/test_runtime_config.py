@@ -44,6 +44,8 @@ def test_merge_replaces_non_tables():
     ("[router]\nendpoint = 'localhost'\n", r"expected <protocol>/<address>"),
     ("prefix = 'a/*'\n", r"key prefix"),
     ("[router\n", r"expected TOML"),
+    ("[supervisor]\nthreads = -1\n", r"supervisor.threads: expected a count in \[0, 1024\]"),
+    ("[supervisor]\nthreads = 1.5\n", r"supervisor.threads: expected int, got float"),
 ])
 def test_bad_files_are_refused_naming_the_key(tmp_path, text, message):
     p = tmp_path / "bad.toml"

@@ -22,7 +22,7 @@ from helpers_zenoh import (
 from common.config import load_config
 from common.transport import list_alive, open_session
 from services.runtime.cli import SERVICES
-from services.runtime.supervisor import check_services, router_address
+from services.runtime.supervisor import THREAD_ENV, check_services, router_address
 
 pytestmark = pytest.mark.integration
 
@@ -81,6 +81,33 @@ def test_signal_to_up_stops_every_process_within_2_s(tmp_path, sig):
         assert elapsed < 2.0, f"nbv up took {elapsed:.2f} s to stop"
         assert not [n for n, p in pids.items() if pid_running(p)], "orphans left"
         assert "still running" not in proc.stderr_text()  # exited cleanly, no SIGKILL needed
+
+
+def _environ(pid: int) -> dict:
+    raw = open(f"/proc/{pid}/environ", "rb").read().split(b"\0")
+    return dict(e.decode().split("=", 1) for e in raw if b"=" in e)
+
+
+@pytest.mark.parametrize(("threads", "preset", "want"), [
+    (None, None, "1"),   # the default config: one compute thread per child
+    (0, None, None),     # 0: the libraries' own defaults, nothing set
+    (3, "2", "2"),       # a variable the user set wins over the config
+])
+def test_children_get_the_configured_compute_threads(tmp_path, monkeypatch, threads, preset,
+                                                     want):
+    for k in THREAD_ENV:
+        monkeypatch.delenv(k, raising=False)
+    if preset is not None:
+        monkeypatch.setenv("OMP_NUM_THREADS", preset)
+    proc, ep, pids = start_up(tmp_path, supervisor="" if threads is None
+                              else f"threads = {threads}\n")
+    with proc:
+        env = _environ(pids["echo"])
+        assert env.get("OMP_NUM_THREADS") == want
+        if preset is None:
+            assert [env.get(k) for k in THREAD_ENV] == [want] * len(THREAD_ENV)
+        proc.popen.send_signal(signal.SIGTERM)
+        proc.popen.wait(10)
 
 
 def test_children_die_with_a_killed_supervisor(tmp_path):

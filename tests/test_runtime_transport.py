@@ -14,6 +14,7 @@ from common.codec import encode
 from common.keys import KeySpace
 from common.messages import ErrorReport, Scan, ScanRequest
 from common.transport import (
+    AliveWatch,
     NoResponderError,
     Publisher,
     RemoteError,
@@ -200,6 +201,35 @@ def test_liveliness_lists_versions_and_wait_for_names_the_missing(pair):
     finally:
         handle.close()
     wait_until(lambda: not list_alive(a, 1.0, keys=K), 5, what="the token to go")
+
+
+def test_alive_watch_follows_tokens_without_asking(pair):
+    a, b = pair
+    early = declare_alive(b, "echo", "early", keys=K)  # before the watch: seen through history
+    held: list = []
+    watch = AliveWatch(a, K)
+    try:
+        watch.wait(["echo"], 5)
+        late = declare_alive(b, "fusion", "late", keys=K)
+        watch.wait(["echo", "fusion"], 5)
+        assert watch.services() == ["echo", "fusion"]
+        late.close()
+        wait_until(lambda: watch.services() == ["echo"], 5, what="fusion's token to go")
+        t0 = time.monotonic()
+        with pytest.raises(ServiceUnavailableError, match=r"expected service\(s\) fusion .*"
+                                                          r"alive: echo") as info:
+            watch.wait(["echo", "fusion"], 0.3)
+        assert info.value.missing == ["fusion"] and 0.25 <= time.monotonic() - t0 < 3.0
+        # a waiter wakes when the token appears (kept: a token lives as long as its handle)
+        threading.Timer(0.2, lambda: held.append(declare_alive(b, "grasp", "g", keys=K))).start()
+        t0 = time.monotonic()
+        watch.wait(["grasp"], 10)
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        watch.close()
+        early.close()
+        for h in held:
+            h.close()
 
 
 def test_open_session_names_the_unreachable_endpoint():

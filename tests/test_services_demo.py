@@ -79,7 +79,7 @@ def test_bench_distributed_prints_both_figures():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     table, doc = proc.stdout.rsplit("\n", 2)[0], json.loads(proc.stdout.splitlines()[-1])
-    assert "in process" in table and "distributed" in table and "target <= 1.5" in table
+    assert "in process" in table and "distributed" in table and "target <= 1.2" in table
     assert doc["object"] == "block" and doc["views"] >= 1 and doc["repeats"] == 1
     for key in ("in_process_s", "distributed_s", "recorded_s"):
         assert doc[key] > 0

@@ -114,9 +114,11 @@ def setup(ctx: ServiceContext) -> None:
         patches_msg = patches_message(cloud.run_id, n_views, patches)
         grasps_msg = grasp_set_message(cloud.run_id, n_views, cloud.points.shape[0],
                                        patches.centres.shape[0], evaluation, params.top_k)
-        answers.put(cloud.run_id, cloud.views, patches_msg, grasps_msg)
         ctx.publish(ctx.keys.patches(cloud.run_id), patches_msg)
         ctx.publish(ctx.keys.grasps(cloud.run_id), grasps_msg)
+        # Logged after publishing, off the planner's path: a crash in between loses nothing
+        # (the planner re-sends the step and the stage, deterministic, answers the same).
+        answers.put(cloud.run_id, cloud.views, patches_msg, grasps_msg)
         ctx.log.debug("run %s, %d views: %d patches, %d force-closure grasps (%s)",
                       cloud.run_id, n_views, patches.centres.shape[0],
                       evaluation.force_closure,

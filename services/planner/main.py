@@ -246,8 +246,14 @@ def _alive_hint(ctx: ServiceContext, service: str) -> str:
     return f" (no {service} service is alive: start `nbv serve {service}`)"
 
 
-def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts()) -> RunResult:
-    """Run one grasp search over the network; never raises for a stage failure."""
+def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(),
+            views_cache=None, deferred: list | None = None, watch=None) -> RunResult:
+    """Run one grasp search over the network; never raises for a stage failure.
+
+    ``views_cache``: a :class:`common.scanner_client.ViewsCache` (``None``: ask the scanner
+    for its views). ``deferred``: a list to append the run's clean-up to (undeclaring its
+    subscriptions, a few ms) for the caller to run after it has published the result, rather
+    than before. ``watch``: an :class:`common.transport.AliveWatch` for ``--require``."""
     from common.scanner_client import fetch_views
     from common.transport import TransportError, publish
     from common.viewsphere import sphere_document
@@ -263,14 +269,16 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
         log.repair()  # resuming: the planner that wrote it may have died mid-write
     logged = [] if log is None else log.records()
     try:
-        _wait_required(ctx)
+        _wait_required(ctx, watch)
         views = next((r for r in logged if r.kind == "views"), None)
         if views is not None:  # resuming: plan on the sphere the run started with
             from common.viewsphere import sphere_from_document
             obj, sphere = sphere_from_document(views.data)
         else:
             try:
-                obj, sphere = fetch_views(ctx.session, keys, timeouts.views_s, req.robot)
+                obj, sphere = (fetch_views(ctx.session, keys, timeouts.views_s, req.robot)
+                               if views_cache is None else
+                               views_cache.get(timeouts.views_s, req.robot))
             except TransportError as exc:
                 raise RunFailed(f"scanner{_of_robot(req.robot)} did not give its views: "
                                 f"{exc}") from exc
@@ -341,7 +349,10 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
         ctx.log.exception("run %s: unexpected error", req.run_id)
         return _failed(req, obj, planner, f"planner failed: {type(exc).__name__}: {exc}")
     finally:
-        inbox.close()
+        if deferred is None:
+            inbox.close()
+        else:
+            deferred.append(inbox.close)
 
 
 def _of_robot(robot: str) -> str:
@@ -428,15 +439,19 @@ def _unfinished(ctx: ServiceContext, root, window_s: float, pool=None,
     return out
 
 
-def _wait_required(ctx: ServiceContext) -> None:
-    """Wait for ``--require`` services (liveliness) up to ``--require-timeout`` seconds."""
+def _wait_required(ctx: ServiceContext, watch=None) -> None:
+    """Wait for ``--require`` services (liveliness) up to ``--require-timeout`` seconds;
+    ``watch``: a :class:`common.transport.AliveWatch` (``None``: ask with ``wait_for``)."""
     from common.transport import ServiceUnavailableError, wait_for
 
     names = [n.strip() for n in (getattr(ctx.args, "require", "") or "").split(",") if n.strip()]
     if not names:
         return
     try:
-        wait_for(ctx.session, names, ctx.args.require_timeout, keys=ctx.keys)
+        if watch is None:
+            wait_for(ctx.session, names, ctx.args.require_timeout, keys=ctx.keys)
+        else:
+            watch.wait(names, ctx.args.require_timeout)
     except ServiceUnavailableError as exc:
         raise RunFailed(f"the run needs {', '.join(names)}: {exc}") from exc
 
@@ -551,6 +566,12 @@ def setup(ctx: ServiceContext):
     pool = Pool(ctx.session, ctx.keys, ctx.name, ctx.instance, logger=ctx.log)
     ctx.on_close(pool.close)
     runs = _Runs(root, pool)
+    from common.scanner_client import ViewsCache
+    views_cache = ViewsCache(ctx.session, ctx.keys)
+    ctx.on_close(views_cache.close)
+    from common.transport import AliveWatch
+    watch = AliveWatch(ctx.session, ctx.keys)
+    ctx.on_close(watch.close)
     rescan = threading.Event()  # a planner left: its unfinished runs may be ours now
     pool.on_leave(lambda instance, held: rescan.set())
 
@@ -568,8 +589,9 @@ def setup(ctx: ServiceContext):
 
     def run_one(req: RunRequest) -> None:
         t0 = time.perf_counter()
+        deferred: list = []
         try:
-            result = execute(ctx, req, timeouts)
+            result = execute(ctx, req, timeouts, views_cache, deferred, watch)
             others = [m for m in pool.members() if m != pool.me]
             if ctx.stopping and root is not None and others:
                 # stopped, not crashed: no failed result; the run stays unfinished in the log
@@ -583,6 +605,11 @@ def setup(ctx: ServiceContext):
             if log is not None:
                 log.append("result", {}, result=result)
         finally:
+            for close in deferred:  # after the result: the robot does not wait for these
+                try:
+                    close()
+                except Exception as exc:  # the slot and the claim must still be released
+                    ctx.log.warning("run %s: while cleaning up: %s", req.run_id, exc)
             slots.release()
             pool.release(req.run_id)
         ctx.log.info("run %s: %s after %d views in %.2f s; %s", req.run_id,

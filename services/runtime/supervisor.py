@@ -127,6 +127,17 @@ def _die_with_parent_fn():
     return preexec
 
 
+#: The thread-count variables ``supervisor.threads`` sets (OpenMP: open3d and scipy; the BLAS
+#: builds numpy and scipy ship).
+THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def child_thread_env(threads: int) -> dict[str, str]:
+    """The environment that caps each child's compute threads at ``threads`` (``{}`` for 0);
+    the caller lays its own environment over it, so a variable the user set wins."""
+    return {} if threads <= 0 else {k: str(int(threads)) for k in THREAD_ENV}
+
+
 class Supervisor:
     """Start, watch and stop the children of one ``nbv up``.
 
@@ -156,7 +167,8 @@ class Supervisor:
         return ["--prefix", self.config.prefix, "--log-level", self.log_level]
 
     def _popen(self, argv: list[str], restarts: int) -> subprocess.Popen:
-        env = {**os.environ, RESTARTS_ENV: str(restarts)}
+        env = {**child_thread_env(self.config.supervisor.threads), **os.environ,
+               RESTARTS_ENV: str(restarts)}
         return subprocess.Popen(argv, stdin=subprocess.DEVNULL, process_group=0,
                                 preexec_fn=self._preexec, env=env)
 
