@@ -6,6 +6,7 @@ tests do not depend on every other command module of ``nbv`` importing cleanly.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
@@ -152,3 +153,16 @@ def start_service(name: str, endpoint: str, *extra: str) -> Proc:
 def client_config(endpoint: str):
     from common.zenoh_config import make_config
     return make_config(mode="client", connect=[endpoint])
+
+
+@contextlib.contextmanager
+def router_with_clients(n: int = 2):
+    """A router in this process on a free loopback port and ``n`` client sessions through it:
+    yields ``(endpoint, [session, ...])``."""
+    from common.transport import open_session
+    from common.zenoh_config import make_config
+
+    ep = loopback(free_port())
+    with open_session(make_config(mode="router", listen=[ep])), contextlib.ExitStack() as st:
+        yield ep, [st.enter_context(open_session(client_config(ep), wait_connected_s=5))
+                   for _ in range(n)]

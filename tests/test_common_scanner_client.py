@@ -7,13 +7,12 @@ import json
 
 import pytest
 import zenoh
-from helpers_zenoh import client_config, free_port, loopback, wait_until
+from helpers_zenoh import router_with_clients, wait_until
 
 from common.keys import KeySpace
 from common.scanner_client import ViewsCache
-from common.transport import declare_alive, open_session
+from common.transport import declare_alive
 from common.viewsphere import make_view_sphere, sphere_document
-from common.zenoh_config import make_config
 
 pytestmark = pytest.mark.integration
 
@@ -22,11 +21,8 @@ K = KeySpace("vc")
 
 @pytest.fixture(scope="module")
 def pair():
-    ep = loopback(free_port())
-    with open_session(make_config(mode="router", listen=[ep])), \
-            open_session(client_config(ep), wait_connected_s=5) as a, \
-            open_session(client_config(ep), wait_connected_s=5) as b:
-        yield a, b
+    with router_with_clients(2) as (_, sessions):
+        yield sessions
 
 
 def test_views_are_kept_until_a_scanner_token_changes(pair):

@@ -12,13 +12,12 @@ import time
 
 import numpy as np
 import pytest
-from helpers_zenoh import client_config, free_port, loopback, wait_subscribed, wait_until
+from helpers_zenoh import router_with_clients, wait_subscribed, wait_until
 
 from common.keys import KeySpace
 from common.messages import FusedCloud, RunRequest
 from common.service import ServiceContext
-from common.transport import open_session, publish
-from common.zenoh_config import make_config
+from common.transport import publish
 from services.planner.main import CLOUDS_KEPT, RunFailed, _Inbox, _Runs
 
 pytestmark = pytest.mark.integration
@@ -28,11 +27,8 @@ K = KeySpace("clouds")
 
 @pytest.fixture(scope="module")
 def sessions():
-    ep = loopback(free_port())
-    with open_session(make_config(mode="router", listen=[ep])), \
-            open_session(client_config(ep), wait_connected_s=5) as planner, \
-            open_session(client_config(ep), wait_connected_s=5) as fusion:
-        yield planner, fusion
+    with router_with_clients(2) as (_, pair):
+        yield pair
 
 
 def context(session) -> ServiceContext:
