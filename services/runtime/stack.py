@@ -132,14 +132,17 @@ def wait_ready(session, keys, timeout_s: float = 30.0, check=None, robot: str = 
         Naming what was still missing after ``timeout_s``.
     """
     from common.scanner_client import fetch_views
-    from common.transport import TransportError, list_alive
+    from common.transport import AliveWatch, TransportError
     from services.recorder.main import fetch_recordings
     from services.registry import pipeline
 
     missing = "every service"
+    # Liveliness tokens as they come (no query per look: a listing waits up to its timeout for
+    # the info of a service still starting, and a stop signal would wait with it).
+    watch = AliveWatch(session, keys)
     try:
         for _ in _deadline_loop(timeout_s, "the services to be ready", check):
-            alive = {a.service for a in list_alive(session, 1.0, keys=keys)}
+            alive = set(watch.services())
             absent = [s for s in pipeline() if s not in alive]
             if absent:
                 missing = f"service(s) {', '.join(absent)} (alive: {sorted(alive)})"
@@ -153,6 +156,8 @@ def wait_ready(session, keys, timeout_s: float = 30.0, check=None, robot: str = 
             return
     except TimeoutError as exc:
         raise TimeoutError(f"{exc}; still missing: {missing}") from None
+    finally:
+        watch.close()
 
 
 def make_run_id(tag: str = "run") -> str:

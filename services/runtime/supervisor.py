@@ -158,6 +158,7 @@ class Supervisor:
         self.config, self.services, self.log_level = config, list(services), log_level
         self.children: list[Child] = []
         self.stop_signal: int | None = None
+        self._sent: set[tuple[int, int]] = set()  # (pid, signal) already forwarded
         self._preexec = _die_with_parent_fn()
 
     def _base(self) -> list[str]:
@@ -240,6 +241,8 @@ class Supervisor:
         whose backoff is over; return why everything must stop (``None``: it need not)."""
         now = time.monotonic() if now is None else now
         sup = self.config.supervisor
+        if self.stop_signal is not None:  # stopping: children exit because they were told to
+            return None
         for child in self.children:
             if child.restart_at is not None:
                 if now >= child.restart_at and self.stop_signal is None:
@@ -267,8 +270,9 @@ class Supervisor:
         return None
 
     def stop(self, sig: int = signal.SIGTERM) -> None:
-        """Signal every child's process group, SIGKILL after the grace period, reap all."""
-        self._signal_all(self.children, sig)
+        """Signal every child's process group (unless the stop signal's handler already
+        forwarded it), SIGKILL after the grace period, reap all."""
+        self._signal_all([c for c in self.children if (c.pid, sig) not in self._sent], sig)
         deadline = time.monotonic() + self.config.supervisor.grace_s
         while time.monotonic() < deadline and any(c.proc.poll() is None for c in self.children):
             time.sleep(0.02)
@@ -296,6 +300,10 @@ class Supervisor:
                 log.info("received %s, stopping %d children", signal.Signals(signum).name,
                          len(self.children))
                 self.stop_signal = signum
+                # Forwarded at once, not when the main thread next looks (it may be inside a
+                # slow import or a query): the children start stopping now; stop() waits.
+                self._signal_all(self.children, signum)
+                self._sent.update((c.pid, signum) for c in self.children)
 
         signal.signal(signal.SIGINT, on_signal)
         signal.signal(signal.SIGTERM, on_signal)
