@@ -30,7 +30,8 @@ __all__ = [
     "TransportError", "NoRouterError", "Declined", "RemoteError", "RequestTimeoutError",
     "NoResponderError",
     "ServiceUnavailableError", "QoS", "qos_for", "open_session", "wait_connected",
-    "Publisher", "publish", "Subscription", "subscribe", "serve_queryable", "request",
+    "Publisher", "publish", "Subscription", "Dispatcher", "subscribe", "serve_queryable",
+    "request",
     "new_counts", "decode_sample",
     "request_json",
     "AliveInfo", "AliveHandle", "CURRENT_RUN_S", "declare_alive", "list_alive", "wait_for",
@@ -313,13 +314,58 @@ def new_counts() -> dict:
 
 
 # -- workers --------------------------------------------------------------------------------
-class _Worker:
-    """Drains a zenoh entity declared with a FIFO channel on one thread."""
+class Dispatcher:
+    """One thread that handles the samples of several subscriptions, in arrival order.
 
-    def __init__(self, entity, process: Callable, name: str):
-        self._entity, self._process = entity, process
+    :func:`subscribe` gives every subscription a thread of its own; starting one waits until
+    the new thread has run, 0.2-6 ms on a loaded host. A service that subscribes per piece of
+    work (the planner: a run's reports, patches and grasp sets) shares one dispatcher instead,
+    started once. Back-pressure as with a FIFO channel: when ``capacity`` samples wait, zenoh's
+    thread waits to hand over the next.
+    """
+
+    def __init__(self, name: str, capacity: int = 256):
+        import queue
+
+        self._queue: queue.Queue = queue.Queue(capacity)
+        self._closed = False
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
+
+    def put(self, process: Callable, item) -> None:
+        if not self._closed:  # closed: nobody would take it, and zenoh must never wait on us
+            self._queue.put((process, item))
+
+    def _run(self) -> None:
+        while True:
+            process, item = self._queue.get()
+            if process is None:
+                return
+            try:
+                process(item)
+            except Exception:  # last guard: one bad item must not end the loop
+                log.exception("%s: unexpected error while handling an input", self._thread.name)
+
+    def close(self, timeout_s: float = 0.5) -> None:
+        """Handle what is queued, then stop (up to ``timeout_s``); later samples are dropped."""
+        self._closed = True
+        try:
+            self._queue.put((None, None), timeout=timeout_s)
+        except Exception:  # full: the thread is busy; it is a daemon and dies with us
+            return
+        self._thread.join(timeout_s)
+
+
+class _Worker:
+    """Drains a zenoh entity declared with a FIFO channel on one thread (or, declared with a
+    callback, hands its items to a shared :class:`Dispatcher`)."""
+
+    def __init__(self, entity, process: Callable, name: str, dispatched: bool = False):
+        self._entity, self._process = entity, process
+        self._thread = None
+        if not dispatched:
+            self._thread = threading.Thread(target=self._run, name=name, daemon=True)
+            self._thread.start()
 
     def _run(self) -> None:
         for item in self._entity.handler:
@@ -333,9 +379,11 @@ class _Worker:
         return str(self._entity.key_expr)
 
     def close(self, timeout_s: float = 0.5) -> None:
-        """Undeclare, then let the worker finish what was already queued (up to ``timeout_s``)."""
+        """Undeclare, then let the worker finish what was already queued (up to ``timeout_s``;
+        a dispatcher's queue is its own)."""
         self._entity.undeclare()
-        self._thread.join(timeout_s)
+        if self._thread is not None:
+            self._thread.join(timeout_s)
 
     def __enter__(self):
         return self
@@ -359,7 +407,8 @@ class Subscription(_Worker):
 def subscribe(session, key_expr: str, handler: Callable, expected: type | None = None, *,
               error_key: str | None = None, service: str = "nbv",
               capacity: int = 64, with_key: bool = False,
-              key_filter: Callable[[str], bool] | None = None) -> Subscription:
+              key_filter: Callable[[str], bool] | None = None,
+              dispatcher: Dispatcher | None = None) -> Subscription:
     """Subscribe with decoding: ``handler(msg)`` runs on one worker thread, in arrival order.
 
     Parameters
@@ -379,6 +428,9 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
     key_filter : callable(key) -> bool, optional
         Samples whose key it refuses are dropped before decoding and not counted: a pool
         worker skips the runs it does not own (``common.pool``) at the cost of a key test.
+    dispatcher : Dispatcher, optional
+        Handle the samples on this shared thread instead of a new one (``capacity`` is then
+        the dispatcher's).
     """
     import zenoh
 
@@ -413,8 +465,13 @@ def subscribe(session, key_expr: str, handler: Callable, expected: type | None =
         _trace("sub.handled", key)
         _count(counts, "handled")
 
-    sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
-    subscription = Subscription(sub, process, f"sub {key_expr}")
+    if dispatcher is None:
+        sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
+        subscription = Subscription(sub, process, f"sub {key_expr}")
+    else:
+        sub = session.declare_subscriber(key_expr,
+                                         lambda sample: dispatcher.put(process, sample))
+        subscription = Subscription(sub, process, f"sub {key_expr}", dispatched=True)
     subscription.counts, subscription.last = counts, last
     return subscription
 

@@ -15,6 +15,7 @@ from common.keys import KeySpace
 from common.messages import ErrorReport, Scan, ScanRequest
 from common.transport import (
     AliveWatch,
+    Dispatcher,
     NoResponderError,
     Publisher,
     RemoteError,
@@ -230,6 +231,35 @@ def test_alive_watch_follows_tokens_without_asking(pair):
         early.close()
         for h in held:
             h.close()
+
+
+def test_subscriptions_sharing_a_dispatcher_use_its_one_thread(pair):
+    a, b = pair
+    dispatcher = Dispatcher("test dispatcher")
+    got, threads = [], set()
+
+    def on(msg, key):
+        threads.add(threading.get_ident())
+        got.append((key, msg.view_id))
+
+    subs = [subscribe(a, f"t/disp/{i}/*", on, Scan, with_key=True, dispatcher=dispatcher)
+            for i in range(5)]
+    try:
+        assert not [t for t in threading.enumerate() if t.name.startswith("sub t/disp/")]
+        settle()
+        for k in range(20):
+            publish(b, f"t/disp/{k % 5}/x", scan(view_id=k))
+        wait_until(lambda: len(got) == 20, 10, what="all 20 samples")
+        for i in range(5):  # each subscription's samples in the order they were sent
+            assert [v for key, v in got if key == f"t/disp/{i}/x"] == list(range(i, 20, 5))
+        assert len(threads) == 1 and threading.main_thread().ident not in threads
+        assert sum(s.counts["handled"] for s in subs) == 20
+    finally:
+        for sub in subs:
+            sub.close()
+    dispatcher.close()
+    dispatcher.put(lambda item: got.append(item), "late")  # closed: dropped, never blocks
+    assert len(got) == 20
 
 
 def test_open_session_names_the_unreachable_endpoint():

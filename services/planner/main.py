@@ -103,7 +103,8 @@ class _Inbox:
     clouds, kept by views in a :class:`BoundedCache` of :data:`CLOUDS_KEPT`; without, the
     planner does not subscribe to them at all (a cloud is megabytes)."""
 
-    def __init__(self, ctx: ServiceContext, run_id: str, clouds: bool = False):
+    def __init__(self, ctx: ServiceContext, run_id: str, clouds: bool = False,
+                 dispatcher=None):
         from common.cache import BoundedCache
         from common.codec import MESSAGE_TYPES
         from common.transport import subscribe
@@ -114,7 +115,7 @@ class _Inbox:
         self.keys: dict[type, str] = {}
         self.clouds = BoundedCache(CLOUDS_KEPT, "CLOUDS_KEPT") if clouds else None
         k = ctx.keys
-        opts = {"error_key": ctx.error_key, "service": ctx.name}
+        opts = {"error_key": ctx.error_key, "service": ctx.name, "dispatcher": dispatcher}
         self._subs = []
         for port in DECLARATION.inputs:
             t = MESSAGE_TYPES[port.message]
@@ -247,13 +248,16 @@ def _alive_hint(ctx: ServiceContext, service: str) -> str:
 
 
 def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(),
-            views_cache=None, deferred: list | None = None, watch=None) -> RunResult:
+            views_cache=None, deferred: list | None = None, watch=None,
+            dispatcher=None) -> RunResult:
     """Run one grasp search over the network; never raises for a stage failure.
 
     ``views_cache``: a :class:`common.scanner_client.ViewsCache` (``None``: ask the scanner
     for its views). ``deferred``: a list to append the run's clean-up to (undeclaring its
     subscriptions, a few ms) for the caller to run after it has published the result, rather
-    than before. ``watch``: an :class:`common.transport.AliveWatch` for ``--require``."""
+    than before. ``watch``: an :class:`common.transport.AliveWatch` for ``--require``.
+    ``dispatcher``: a :class:`common.transport.Dispatcher` for the run's subscriptions
+    (``None``: a thread each)."""
     from common.scanner_client import fetch_views
     from common.transport import TransportError, publish
     from common.viewsphere import sphere_document
@@ -263,7 +267,7 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
 
     keys, obj, planner = ctx.keys, req.object, None
     needs_cloud = req.strategy in MODEL_STRATEGIES  # it plans on the fused model
-    inbox = _Inbox(ctx, req.run_id, clouds=needs_cloud)
+    inbox = _Inbox(ctx, req.run_id, clouds=needs_cloud, dispatcher=dispatcher)
     log = _run_log(ctx, req.run_id)
     if log is not None:
         log.repair()  # resuming: the planner that wrote it may have died mid-write
@@ -572,6 +576,9 @@ def setup(ctx: ServiceContext):
     from common.transport import AliveWatch
     watch = AliveWatch(ctx.session, ctx.keys)
     ctx.on_close(watch.close)
+    from common.transport import Dispatcher
+    dispatcher = Dispatcher("planner run inputs")  # one thread for every run's inputs
+    ctx.on_close(dispatcher.close)
     rescan = threading.Event()  # a planner left: its unfinished runs may be ours now
     pool.on_leave(lambda instance, held: rescan.set())
 
@@ -591,7 +598,7 @@ def setup(ctx: ServiceContext):
         t0 = time.perf_counter()
         deferred: list = []
         try:
-            result = execute(ctx, req, timeouts, views_cache, deferred, watch)
+            result = execute(ctx, req, timeouts, views_cache, deferred, watch, dispatcher)
             others = [m for m in pool.members() if m != pool.me]
             if ctx.stopping and root is not None and others:
                 # stopped, not crashed: no failed result; the run stays unfinished in the log
