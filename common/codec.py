@@ -35,13 +35,15 @@ __all__ = [
     "MESSAGE_TYPES",
 ]
 
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 #: What each schema version changed (named in the error an old or new sender gets).
 SCHEMA_CHANGES = {
     2: "Grasp gained approach, T_world_gripper, clearance_m, opening_m and q_gravity "
        "(executable grasps, issue 10)",
     3: "GraspSet gained mu, min_width_m and max_width_m (the gripper the grasp stage used, "
        "for the planner's model strategies, issue 11)",
+    4: "Grasp gained q_gravity_design, GraspSet mass_kg, grip_force_n and design_mu (the "
+       "executable criterion's weight rule, issue 10)",
 }
 #: Largest accepted message (bytes): a 200k-point cloud with view directions is ~10 MB.
 MAX_MESSAGE_BYTES = 256 * 1024 * 1024

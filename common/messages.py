@@ -153,7 +153,9 @@ class Grasp:
     opening), ``q_gravity`` (weight held per unit grip force, higher is better) and
     ``pad_offset_m`` (where the pads' centres sit along the approach from the contacts:
     negative = the contacts near the fingertips); ``None`` where the grasp was not checked
-    (schema version 2).
+    (schema version 2). ``q_gravity_design``: ``q_gravity`` at the search's design friction
+    (``ExecutableParams.design_mu``), the measure of the executable criterion's weight rule
+    (schema version 4).
     """
 
     p1: np.ndarray = array_field("float64", (3,))
@@ -171,6 +173,7 @@ class Grasp:
     opening_m: float | None = None
     q_gravity: float | None = None
     pad_offset_m: float | None = None
+    q_gravity_design: float | None = None
 
     def as_dict(self) -> dict:
         out = {"quality": self.quality, "q_friction": self.q_friction,
@@ -183,6 +186,8 @@ class Grasp:
                                         else self.T_world_gripper.tolist()),
                        clearance_m=self.clearance_m, opening_m=self.opening_m,
                        q_gravity=self.q_gravity, pad_offset_m=self.pad_offset_m)
+            if self.q_gravity_design is not None:
+                out["q_gravity_design"] = self.q_gravity_design
         return out
 
 
@@ -199,6 +204,12 @@ class GraspSet:
     grasp stage scored with (its ``GraspParams``), so that a planner's model strategy
     (``antipodal``) predicts grasps with the gripper the grasp service used, in process and
     over Zenoh alike (schema version 3); ``None`` from a sender that does not say.
+
+    ``mass_kg``, ``grip_force_n``, ``design_mu`` (executable search only, schema version 4):
+    the object's weight the search estimated from this cloud (its volume estimate times the
+    assumed density, ``ExecutableParams.density_kg_m3``), the gripper's squeeze per pad and the
+    friction ``q_gravity_design`` was computed at: the executable criterion's weight rule
+    (``LoopParams.weight_safety``) asks ``q_gravity_design >= s * mass_kg * g / grip_force_n``.
     """
 
     run_id: str
@@ -217,6 +228,9 @@ class GraspSet:
     mu: float | None = None
     min_width_m: float | None = None
     max_width_m: float | None = None
+    mass_kg: float | None = None
+    grip_force_n: float | None = None
+    design_mu: float | None = None
 
 
 @register

@@ -19,7 +19,7 @@ __all__ = ["DepthCamera", "SENSOR_KINDS", "SensorModel", "ScannerParams", "Regis
            "PatchParams", "GraspParams", "GripperParams", "ROBOTIQ_2F_140", "STUDY_PADS",
            "GRIPPERS", "gripper_preset",
            "VisibilityParams", "ExecutableParams", "PerceptionParams", "VoteParams", "LoopParams",
-           "NbvParams", "METHODS", "EARLIER_GRASPS", "CRITERIA",
+           "NbvParams", "METHODS", "EARLIER_GRASPS", "CRITERIA", "GRAVITY_M_S2",
            "STRICT_REGISTRATION",
            "DecompositionParams", "PhysicsParams"]
 
@@ -30,6 +30,8 @@ METHODS = ("point_to_plane", "point_to_point")
 #: ``executable``: an executable grasp with ``q_gravity`` >= 0.35, calibrated on the physics
 #: study so that the grasps above it held in every condition (docs/grasping.md, section 4.5).
 CRITERIA = {"report": ("quality", 0.75), "executable": ("q_gravity", 0.35)}
+#: Gravitational acceleration, m/s^2 (the physics check's ``gravity``; weight = mass x this).
+GRAVITY_M_S2 = 9.81
 #: Range-sensor models (:attr:`SensorModel.kind`).
 SENSOR_KINDS = ("laser", "depth")
 #: How grasps of earlier views count (:attr:`LoopParams.earlier_grasps`).
@@ -470,10 +472,21 @@ class LoopParams:
     quality_threshold : float or None
         The one threshold that ends a search, on the criterion's measure; ``None``: the
         criterion's calibrated default (:data:`CRITERIA`).
+    weight_safety : float
+        The executable criterion's weight rule: a grasp also needs ``q_gravity_design`` (its
+        ``q_gravity`` at ``ExecutableParams.design_mu``) of at least ``weight_safety`` times
+        the object's estimated weight per pad force, ``W_est / G`` (``GraspSet.mass_kg``,
+        the volume estimate times ``ExecutableParams.density_kg_m3``, over
+        ``GripperParams.grip_force_n``): the grasp must hold the weight the robot expects
+        with this margin at the friction it designs for. Calibrated on the physics outcomes of
+        the shared objects at several densities (``scripts/weight_calibration.py``,
+        docs/physics.md). 0 turns the rule off (the threshold alone, as before). The report
+        criterion ignores it.
     """
 
     criterion: str = "executable"
     quality_threshold: float | None = None
+    weight_safety: float = 1.0
     max_views: int = 12
     earlier_grasps: str = "rescore"
     #: Elevation of the initial views, degrees (the report's 8 start at 45 deg).
@@ -490,6 +503,10 @@ class LoopParams:
         if self.quality_threshold is not None and not math.isfinite(self.quality_threshold):
             raise ValueError(f"LoopParams.quality_threshold: expected None or a finite number, "
                              f"got {self.quality_threshold!r}")
+        if not (isinstance(self.weight_safety, (int, float)) and math.isfinite(self.weight_safety)
+                and self.weight_safety >= 0):
+            raise ValueError(f"LoopParams.weight_safety: expected a finite factor >= 0, got "
+                             f"{self.weight_safety!r}")
 
     @property
     def measure(self) -> str:
@@ -501,6 +518,11 @@ class LoopParams:
         """The threshold in force (``quality_threshold``, else the criterion's default)."""
         return (CRITERIA[self.criterion][1] if self.quality_threshold is None
                 else float(self.quality_threshold))
+
+    @property
+    def weight_rule(self) -> bool:
+        """Whether the weight rule applies (the executable criterion, ``weight_safety > 0``)."""
+        return self.criterion == "executable" and self.weight_safety > 0
 
 
 # -- the gripper and the executable-grasp search (services/grasp/gripper.py, executable.py,
@@ -530,6 +552,12 @@ class GripperParams:
     clearance_margin_m : float
         Smallest allowed gap between any box (on the whole motion) and the table, the
         cloud or unknown space; also the smallest pre-grasp gap per side.
+    grip_force_n : float
+        Squeeze of each pad, newtons (``G`` of ``q_gravity = W_max / G``): what the
+        executable criterion's weight rule (``LoopParams.weight_safety``) divides the
+        estimated weight by, and what the physics check's pads squeeze with
+        (``PadGripper.from_gripper``). 15 N: the issue-10 physics check's force, the low end
+        of a 2F-140's 10-125 N (a gentle grip; a stronger one holds proportionally more).
     """
 
     name: str = "robotiq_2f_140"
@@ -546,20 +574,22 @@ class GripperParams:
     palm_z_m: float = 0.075
     open_margin_m: float = 0.010
     clearance_margin_m: float = 0.002
+    grip_force_n: float = 15.0
 
     def __post_init__(self):
         for f in fields(self):
             if f.name == "name":
                 continue
             value = getattr(self, f.name)
+            unit = "force >= 0 in newtons" if f.name.endswith("_n") else "length >= 0 in metres"
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                raise ValueError(f"GripperParams.{f.name}: expected a finite length >= 0 in "
-                                 f"metres, got {value!r}")
+                raise ValueError(f"GripperParams.{f.name}: expected a finite {unit}, got "
+                                 f"{value!r}")
         positive = ("max_opening_m", "pad_thickness_m", "pad_width_m", "pad_length_m",
-                    "finger_width_m", "palm_x_m", "palm_y_m", "palm_z_m")
+                    "finger_width_m", "palm_x_m", "palm_y_m", "palm_z_m", "grip_force_n")
         for name in positive:
             if getattr(self, name) <= 0:
-                raise ValueError(f"GripperParams.{name}: expected a length > 0, got "
+                raise ValueError(f"GripperParams.{name}: expected a value > 0, got "
                                  f"{getattr(self, name)!r}")
         if self.min_opening_m >= self.max_opening_m:
             raise ValueError(f"GripperParams: expected min_opening_m < max_opening_m, got "
@@ -695,6 +725,18 @@ class ExecutableParams:
         chosen by ``scripts/com_estimates.py``, docs/physics.md), ``"hull"`` (that hull's
         volume centroid) or ``"surface"`` (the cloud's mean, the report's centroid, which
         ``Qd`` keeps whatever this says).
+    design_mu : float
+        The friction coefficient ``q_gravity_design`` (the weight rule's
+        :func:`~services.grasp.wrench.gravity_resistance`) is computed at: the lowest friction
+        the grasps are meant to hold at (0.3: rubber pads on a dry or dusty cardboard, plastic
+        or glazed surface; issue 10's second target), not the search's optimistic
+        ``GraspParams.mu`` (0.5), which ``q_gravity`` keeps.
+    density_kg_m3 : float
+        The density the robot assumes to turn the volume estimate (:mod:`services.grasp.com`)
+        into a weight (the robot cannot measure it from range scans). 1000 kg/m^3: water, a
+        full can or bottle, the physics check's density; most household objects lie between
+        wood (~700) and filled plastic (~1200). An object denser than this is underestimated
+        by the ratio (docs/physics.md).
     """
 
     n_approaches: int = 12
@@ -712,6 +754,8 @@ class ExecutableParams:
     palm_voxel_m: float = 5e-3
     rank_by: str = "q_gravity"
     com_estimate: str = "volume"
+    design_mu: float = 0.3
+    density_kg_m3: float = 1000.0
 
     def __post_init__(self):
         if self.n_approaches < 1 or self.n_offsets < 1:
@@ -741,6 +785,11 @@ class ExecutableParams:
         if self.com_estimate not in ("surface", "hull", "volume"):
             raise ValueError(f"ExecutableParams.com_estimate: expected 'surface', 'hull' or "
                              f"'volume', got {self.com_estimate!r}")
+        for name in ("design_mu", "density_kg_m3"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ExecutableParams.{name}: expected a finite value > 0, got "
+                                 f"{value!r}")
 
     def angles(self):
         """``(k,)`` approach angles, radians."""

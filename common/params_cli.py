@@ -120,6 +120,10 @@ def add_loop_args(parser: argparse.ArgumentParser, group: str = "loop conditions
                         f"runs the executable-grasp search) ({_L.criterion})")
     g.add_argument("--threshold", type=float, default=None,
                    help=f"the criterion's measure that ends the search ({defaults})")
+    g.add_argument("--weight-safety", type=float, default=_L.weight_safety, metavar="S",
+                   help=f"executable criterion: the grasp must also hold S x the object's "
+                        f"estimated weight at the design friction (q_gravity_design >= S x "
+                        f"W_est / G); 0: off ({_L.weight_safety:g})")
     g.add_argument("--mu", type=float, default=None,
                    help=f"friction coefficient (GraspParams.mu: {_G.mu:g})")
     g.add_argument("--max-views", type=int, default=_L.max_views,
@@ -136,6 +140,7 @@ def loop_params_from_args(args: argparse.Namespace) -> LoopParams:
     return dataclasses.replace(
         _L, criterion=_get(args, "criterion", _L.criterion),
         quality_threshold=_get(args, "threshold", _L.quality_threshold),
+        weight_safety=_get(args, "weight_safety", _L.weight_safety),
         max_views=_get(args, "max_views", _L.max_views),
         earlier_grasps=_get(args, "earlier_grasps", _L.earlier_grasps),
         vote=dataclasses.replace(_L.vote,

@@ -27,7 +27,8 @@ def parse_view(text: str, scanner):
 def _conditions(args, scanner) -> dict:
     return {"sphere": scanner.view_sphere.name, "cells": len(scanner.view_sphere),
             "criterion": args.criterion,
-            "threshold": loop_params_from_args(args).threshold, "mu": args.mu,
+            "threshold": loop_params_from_args(args).threshold,
+            "weight_safety": loop_params_from_args(args).weight_safety, "mu": args.mu,
             "max_views": args.max_views,
             "earlier_grasps": args.earlier_grasps, "vote_margin": args.vote_margin,
             "pose_error_mm": getattr(args, "pose_error_mm", None),

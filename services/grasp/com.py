@@ -16,6 +16,12 @@ the views' directions and the table plane only (never the true mesh):
   measurement (``scripts/com_estimates.py``, docs/physics.md).
 
 ``"surface"`` is the cloud's mean, what ``q_gravity`` used before.
+
+:func:`estimate_com_volume` also returns the volume the estimate stands for (the weight rule of
+the executable criterion multiplies it by an assumed density, ``ExecutableParams.density_kg_m3``):
+``"volume"``: the number of those voxels times the voxel's volume; ``"hull"`` and ``"surface"``:
+the hull's volume. Both include what is still unseen inside the hull, so before the views have
+carved the hull's pockets the volume errs high (a heavier object assumed: the safe side).
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from scipy.spatial import ConvexHull, QhullError
 from common.geometry import as_points
 
 __all__ = ["COM_ESTIMATES", "hull_with_table", "hull_volume_centroid", "inside_hull",
-           "estimate_com"]
+           "estimate_com", "estimate_com_volume"]
 
 COM_ESTIMATES = ("surface", "hull", "volume")
 
@@ -79,7 +85,14 @@ def inside_hull(hull_points, queries, tol: float = 1e-6, chunk: int = 8192,
 
 def estimate_com(points, method: str = "volume", unknown=None, table_z: float = 0.0
                  ) -> np.ndarray:
-    """The centre-of-mass estimate ``q_gravity`` uses (module docstring), metres.
+    """The centre-of-mass estimate ``q_gravity`` uses (module docstring), metres: the first
+    element of :func:`estimate_com_volume`."""
+    return estimate_com_volume(points, method, unknown, table_z)[0]
+
+
+def estimate_com_volume(points, method: str = "volume", unknown=None, table_z: float = 0.0
+                        ) -> tuple[np.ndarray, float]:
+    """The centre-of-mass estimate and the object's volume estimate (module docstring).
 
     Parameters
     ----------
@@ -94,18 +107,19 @@ def estimate_com(points, method: str = "volume", unknown=None, table_z: float = 
 
     Returns
     -------
-    (3,) float64
-        Falls back to the next simpler estimate where one is undefined: ``"volume"`` to
-        ``"hull"`` when no unknown voxel lies in the hull, ``"hull"`` to ``"surface"`` when the
-        cloud is flat (no hull volume: qhull fails).
+    com : (3,) float64
+        Metres. Falls back to the next simpler estimate where one is undefined: ``"volume"``
+        to ``"hull"`` when no unknown voxel lies in the hull, ``"hull"`` to ``"surface"`` when
+        the cloud is flat (no hull volume: qhull fails).
+    volume_m3 : float
+        Cubic metres: the unknown voxels in the hull times ``voxel_m ** 3`` (``"volume"``),
+        else the hull's volume; 0 for a flat cloud.
     """
     if method not in COM_ESTIMATES:
         raise ValueError(f"com estimate: expected one of {', '.join(COM_ESTIMATES)}, "
                          f"got {method!r}")
     P = as_points(points, "points", allow_empty=False)
     surface = P.mean(axis=0)
-    if method == "surface":
-        return surface
     if method == "volume" and unknown is None:
         raise ValueError("com estimate 'volume': expected the cloud's unknown space "
                          "(services.grasp.visibility.unknown_space), got None")
@@ -114,9 +128,11 @@ def estimate_com(points, method: str = "volume", unknown=None, table_z: float = 
         hull = ConvexHull(H)
         hull_com, vol = hull_volume_centroid(H, hull)
     except QhullError:
-        return surface
+        return surface, 0.0
+    if method == "surface":
+        return surface, vol
     if method == "hull" or not vol > 0:
-        return hull_com
+        return hull_com, vol
     # The unknown voxels in the hull's bounding box, then in the hull.
     h, shape = unknown.voxel_m, np.array(unknown.unknown.shape)
     i0 = np.clip(np.floor((H.min(axis=0) - unknown.origin) / h).astype(np.int64), 0, shape)
@@ -124,4 +140,6 @@ def estimate_com(points, method: str = "volume", unknown=None, table_z: float = 
     sub = unknown.unknown[i0[0]:i1[0], i0[1]:i1[1], i0[2]:i1[2]]
     C = unknown.origin + h * (np.argwhere(sub) + i0)
     C = C[inside_hull(H, C, hull=hull)] if C.shape[0] else C
-    return C.mean(axis=0) if C.shape[0] else hull_com
+    if not C.shape[0]:
+        return hull_com, vol
+    return C.mean(axis=0), float(C.shape[0]) * h ** 3

@@ -39,7 +39,7 @@ import numpy as np
 
 from common.geometry import as_points
 from common.params import ExecutableParams  # noqa: F401  (defined in the one tree)
-from services.grasp.com import estimate_com
+from services.grasp.com import estimate_com_volume
 from services.grasp.gripper import (
     FINGER_APPROACH,
     FINGER_CLOSING,
@@ -92,7 +92,10 @@ class ExecutableGrasps:
         Mean distance of the cloud points the pads rest on from each contact (the torsion
         lever of a uniformly pressed pad); the patch disc's ``2 r / 3`` where fewer than 3.
     q_gravity : (e,) float64
-        :func:`services.grasp.wrench.gravity_resistance` with those levers.
+        :func:`services.grasp.wrench.gravity_resistance` with those levers, at the search's
+        friction (``GraspParams.mu``).
+    q_gravity_design : (e,) float64
+        The same at the design friction ``params.design_mu`` (the weight rule's measure).
 
     Attributes
     ----------
@@ -110,6 +113,13 @@ class ExecutableGrasps:
     com : (3,) float64
         The centre-of-mass estimate ``q_gravity`` was computed about
         (``params.com_estimate``, :mod:`services.grasp.com`).
+    volume_m3 : float
+        The object's volume estimate (:func:`services.grasp.com.estimate_com_volume`).
+    mass_kg : float
+        ``volume_m3 * params.density_kg_m3``: the weight the criterion's weight rule assumes.
+    grip_force_n, design_mu : float
+        The gripper's squeeze per pad (``GripperParams.grip_force_n``) and the friction of
+        ``q_gravity_design`` (``params.design_mu``).
     """
 
     rows: np.ndarray
@@ -128,6 +138,11 @@ class ExecutableGrasps:
     voxel_m: float
     timings_ms: dict
     com: np.ndarray | None = None
+    q_gravity_design: np.ndarray | None = None
+    volume_m3: float | None = None
+    mass_kg: float | None = None
+    grip_force_n: float | None = None
+    design_mu: float | None = None
 
     def __len__(self) -> int:
         return int(self.rows.shape[0])
@@ -486,8 +501,9 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
     timings["unknown_ms"] = 1e3 * (time.perf_counter() - t0)
     tc = time.perf_counter()
     # q_gravity's centre of mass (services.grasp.com); Qd keeps the report's centroid.
-    com = (estimate_com(P, params.com_estimate, unknown, params.table_z) if n
-           else np.asarray(ev.centroid, dtype=np.float64))
+    # The volume estimate's volume x the assumed density: the weight the weight rule expects.
+    com, volume = (estimate_com_volume(P, params.com_estimate, unknown, params.table_z) if n
+                   else (np.asarray(ev.centroid, dtype=np.float64), 0.0))
     timings["com_ms"] = 1e3 * (time.perf_counter() - tc)
     if n and params.rank_by == "q_gravity":
         q0 = gravity_resistance(ev.p1, ev.p2, ev.n1, ev.n2, com, mu,
@@ -544,6 +560,8 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
     levers = _support_levers(P, p1_all[rows], p2_all[rows], Ts, off, gripper, params)
     qg = (gravity_resistance(p1_all[rows], p2_all[rows], ev.n1[rows], ev.n2[rows], com,
                              mu, levers) if rows.size else np.zeros(0))
+    qd = (gravity_resistance(p1_all[rows], p2_all[rows], ev.n1[rows], ev.n2[rows], com,
+                             params.design_mu, levers) if rows.size else np.zeros(0))
     if params.rank_by == "q_gravity" and rows.size:
         final = np.lexsort((np.arange(rows.size), -qg))
     else:
@@ -558,14 +576,18 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
         torsion_lever_m=levers[final], q_gravity=qg[final],
         examined=np.asarray(examined, dtype=np.int64), reason=np.asarray(reasons, np.int64),
         n_candidates=n, n_unknown_voxels=int(U.shape[0]), voxel_m=float(voxel),
-        timings_ms=timings, com=np.asarray(com, dtype=np.float64).copy())
+        timings_ms=timings, com=np.asarray(com, dtype=np.float64).copy(),
+        q_gravity_design=qd[final], volume_m3=float(volume),
+        mass_kg=float(volume) * float(params.density_kg_m3),
+        grip_force_n=float(gripper.grip_force_n), design_mu=float(params.design_mu))
 
 
 def executable_messages(evaluation, executable: ExecutableGrasps, top_k: int | None = 10):
     """The best ``top_k`` executable grasps as :class:`common.messages.Grasp` (all: ``None``).
 
     Each carries the report's fields (``quality``, ``q_friction``, ...) and the executable
-    ones: ``approach``, ``T_world_gripper``, ``clearance_m``, ``opening_m``, ``q_gravity``.
+    ones: ``approach``, ``T_world_gripper``, ``clearance_m``, ``opening_m``, ``q_gravity``,
+    ``q_gravity_design``.
     """
     from common.messages import Grasp
 
@@ -582,5 +604,7 @@ def executable_messages(evaluation, executable: ExecutableGrasps, top_k: int | N
                          T_world_gripper=ex.T_world_gripper[i].copy(),
                          clearance_m=float(ex.clearance_m[i]), opening_m=float(ex.opening_m[i]),
                          q_gravity=float(ex.q_gravity[i]),
-                         pad_offset_m=float(ex.pad_offset_m[i])))
+                         pad_offset_m=float(ex.pad_offset_m[i]),
+                         q_gravity_design=(None if ex.q_gravity_design is None
+                                           else float(ex.q_gravity_design[i]))))
     return out

@@ -49,6 +49,7 @@ def patches_message(run_id: str, n_views: int, patches) -> m.Patches:
 
 def grasp_set_message(run_id: str, n_views: int, n_points: int, n_patches: int, evaluation,
                       top_k: int = PerceptionParams().top_k) -> m.GraspSet:
+    ex = evaluation.executable
     return m.GraspSet(run_id=run_id, n_views=n_views, n_points=int(n_points),
                       n_patches=int(n_patches),
                       grasps_considered=int(evaluation.grasps_considered),
@@ -62,4 +63,9 @@ def grasp_set_message(run_id: str, n_views: int, n_points: int, n_patches: int, 
                       max_radius_m=float(evaluation.m), stamp=m.now(),
                       mu=float(evaluation.params.mu),
                       min_width_m=float(evaluation.params.min_width_m),
-                      max_width_m=float(evaluation.params.max_width_m))
+                      max_width_m=float(evaluation.params.max_width_m),
+                      mass_kg=None if ex is None or ex.mass_kg is None else float(ex.mass_kg),
+                      grip_force_n=None if ex is None or ex.grip_force_n is None
+                      else float(ex.grip_force_n),
+                      design_mu=None if ex is None or ex.design_mu is None
+                      else float(ex.design_mu))

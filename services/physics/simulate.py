@@ -80,10 +80,11 @@ class PadGripper:
 
     @classmethod
     def from_gripper(cls, gripper) -> PadGripper:
-        """The pads of a :class:`common.params.GripperParams` (the gripper the executable
-        search plans for), with this class's force and clearance."""
+        """The pads and grip force of a :class:`common.params.GripperParams` (the gripper the
+        executable search plans for, whose ``grip_force_n`` its weight rule assumes), with
+        this class's clearance."""
         return cls(pad_thickness_m=gripper.pad_thickness_m, pad_width_m=gripper.pad_width_m,
-                   pad_length_m=gripper.pad_length_m)
+                   pad_length_m=gripper.pad_length_m, force_n=float(gripper.grip_force_n))
 
     def __post_init__(self):
         for name in ("pad_thickness_m", "pad_width_m", "pad_length_m", "force_n",

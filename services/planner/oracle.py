@@ -28,7 +28,7 @@ from common.viewsphere import make_view_sphere
 from services.grasp.stage import grasp_set_message
 from services.perception.pipeline import perceive
 from services.planner.loop import SearchTrace, run_search
-from services.planner.planner import FixedStrategy, best_so_far
+from services.planner.planner import FixedStrategy, best_so_far, meets_criterion
 
 __all__ = ["OracleResult", "oracle_search", "default_candidates"]
 
@@ -69,16 +69,19 @@ def oracle_search(scanner, initial_row: int, loop: LoopParams = LoopParams(),
         if not res.report.accepted:
             return None
         gs = grasp_set_message(run_id, n_views, res.state.points.shape[0],
-                               res.patches.centres.shape[0], res.evaluation, 1)
-        return res.state, best_so_far(best, gs, loop.earlier_grasps, loop.measure)
+                               res.patches.centres.shape[0], res.evaluation,
+                               1 if not loop.weight_rule else perception.top_k)
+        b = best_so_far(best, gs, loop.earlier_grasps, loop.measure,
+                        loop.weight_safety if loop.weight_rule else 0.0)
+        return res.state, b, meets_criterion(b, gs, loop)
 
     nodes = 1
     first = step(None, None, initial_row, 1)
     if first is None:
         return OracleResult(None, [initial_row], True, nodes, "initial view gave no data")
-    frontier = [([initial_row], *first)]
+    frontier = [([initial_row], first[0], first[1])]
     found = None
-    if first[1] is not None and getattr(first[1], loop.measure) >= loop.threshold:
+    if first[2]:
         found = [initial_row]
     exact = True
     depth = 1
@@ -96,8 +99,8 @@ def oracle_search(scanner, initial_row: int, loop: LoopParams = LoopParams(),
                 out = step(state, best, r, depth)
                 if out is None:
                     continue
-                s2, b2 = out
-                if b2 is not None and getattr(b2, loop.measure) >= loop.threshold:
+                s2, b2, ok = out
+                if ok:
                     found = seq + [r]
                     break
                 nxt.append((seq + [r], s2, b2))

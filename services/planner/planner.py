@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from common import messages as m
-from common.params import LoopParams, VoteParams
+from common.params import GRAVITY_M_S2, LoopParams, VoteParams
 from common.viewsphere import ViewSphere
 from services.planner.voting import vote
 
@@ -106,15 +106,45 @@ def rescore(grasp: m.Grasp, centroid: np.ndarray, max_radius: float) -> m.Grasp:
                                quality=float((grasp.q_friction + qd) / 2.0))
 
 
+def weight_ratio(grasps: m.GraspSet | None) -> float | None:
+    """The object's estimated weight per pad force, ``W_est / G``, of a grasp set (``None``
+    when the set does not carry the estimate: no executable search)."""
+    if grasps is None or grasps.mass_kg is None or not grasps.grip_force_n:
+        return None
+    return float(grasps.mass_kg) * GRAVITY_M_S2 / float(grasps.grip_force_n)
+
+
+def holds_weight(grasp: m.Grasp, ratio: float | None, safety: float) -> bool:
+    """The weight rule (``LoopParams.weight_safety``): ``q_gravity_design >= safety * W/G``.
+
+    True when the rule is off (``safety == 0``) or the set carries no weight estimate
+    (``ratio is None``); False for a grasp without ``q_gravity_design``.
+    """
+    if safety <= 0 or ratio is None:
+        return True
+    return grasp.q_gravity_design is not None and grasp.q_gravity_design >= safety * ratio
+
+
+def meets_criterion(grasp: m.Grasp | None, grasps: m.GraspSet | None,
+                    loop: LoopParams) -> bool:
+    """The stop test of the loop: the measure reaches the threshold and, for the executable
+    criterion, the grasp holds the estimated weight of ``grasps``' cloud with the margin."""
+    if grasp is None or _value(grasp, loop.measure) < loop.threshold:
+        return False
+    return not loop.weight_rule or holds_weight(grasp, weight_ratio(grasps), loop.weight_safety)
+
+
 def best_so_far(previous: m.Grasp | None, grasps: m.GraspSet | None,
-                earlier_grasps: str, measure: str = "quality") -> m.Grasp | None:
+                earlier_grasps: str, measure: str = "quality",
+                weight_safety: float = 0.0) -> m.Grasp | None:
     """The best grasp after one more scan, by ``measure`` (a ``Grasp`` field).
 
     For the report's ``"quality"``: the new cloud's best and (unless ``"drop"``) the previous
     best, re-scored against the new cloud for ``"rescore"``. For ``"q_gravity"`` (executable
     grasps) only the new cloud's grasps count: a grasp found executable on an earlier, smaller
     cloud may collide with what the new scan revealed, and the grasp stage re-checks every
-    grasp on the whole fused cloud each time.
+    grasp on the whole fused cloud each time; with ``weight_safety > 0`` the best of those
+    that hold the set's estimated weight (:func:`holds_weight`), else the best.
     """
     cands = []
     if grasps is not None and measure != "quality" and not grasps.executable_searched:
@@ -124,7 +154,12 @@ def best_so_far(previous: m.Grasp | None, grasps: m.GraspSet | None,
     ranked = None if grasps is None else (grasps.grasps if measure == "quality"
                                           else grasps.executable)
     if ranked:
-        cands.append(ranked[0])
+        if measure != "quality" and weight_safety > 0:
+            ratio = weight_ratio(grasps)
+            ok = [g for g in ranked if holds_weight(g, ratio, weight_safety)]
+            cands.append(max(ok, key=lambda g: _value(g, measure)) if ok else ranked[0])
+        else:
+            cands.append(ranked[0])
     if previous is not None and earlier_grasps != "drop" and measure == "quality":
         cands.append(rescore(previous, grasps.centroid, grasps.max_radius_m)
                      if earlier_grasps == "rescore" and grasps is not None else previous)
@@ -244,6 +279,8 @@ class Planner:
         self.decision_ms: list[float] = []
         #: Force-closure grasps on the last accepted cloud (for a clear "no executable grasp").
         self.last_force_closure = 0
+        #: The last accepted cloud's grasp set (its weight estimate: the weight rule).
+        self.last_grasps: m.GraspSet | None = None
 
     # -- bookkeeping ---------------------------------------------------------------
     def view_dict(self, row: int) -> dict:
@@ -314,8 +351,11 @@ class Planner:
             self.last_sizes = (np.ones(self.last_normals.shape[0]) if patch_points is None
                                else np.asarray(patch_points, dtype=np.float64))
             self.last_force_closure = 0 if grasps is None else int(grasps.force_closure)
+            self.last_grasps = grasps
             self.best = best_so_far(self.best, grasps, self.params.earlier_grasps,
-                                    self.params.measure)
+                                    self.params.measure,
+                                    self.params.weight_safety if self.params.weight_rule
+                                    else 0.0)
             record["patches"] = int(self.last_normals.shape[0])
         else:
             self.excluded.append(row)
@@ -324,9 +364,10 @@ class Planner:
         self.quality_after.append(q)
         self.attempts.append(record)
 
-        if self.best is not None and q >= self.params.threshold:
+        if meets_criterion(self.best, self.last_grasps, self.params):
             name = "grasp quality" if self.params.measure == "quality" else self.params.measure
-            return self._finish(True, f"{name} {q:.3f} >= {self.params.threshold}")
+            return self._finish(True, f"{name} {q:.3f} >= {self.params.threshold}"
+                                      + self._weight_text())
         if len(self.attempts) >= self.params.max_views:
             return self._finish(False, f"no grasp within {self.params.max_views} views "
                                        f"({self._best_text(q)})")
@@ -361,7 +402,27 @@ class Planner:
         if self.best is None and self.last_force_closure > 0:
             return (f"no executable grasp for this gripper: {self.last_force_closure} "
                     f"force-closure grasps on the last cloud, none it can execute")
+        ratio = weight_ratio(self.last_grasps)
+        if (self.best is not None and self.params.weight_rule
+                and not holds_weight(self.best, ratio, self.params.weight_safety)):
+            s, gs = self.params.weight_safety, self.last_grasps
+            best_d = max(float(g.q_gravity_design or 0.0) for g in gs.executable)
+            return (f"no executable grasp for this gripper holds the estimated weight: "
+                    f"{1e3 * gs.mass_kg:.0f} g (W/G {ratio:.2f} at {gs.grip_force_n:g} N a pad) "
+                    f"needs q_gravity at mu {gs.design_mu:g} >= {s:g} x {ratio:.2f} = "
+                    f"{s * ratio:.2f}, best {best_d:.2f} of {len(gs.executable)} executable "
+                    f"grasps on the last cloud (best {self.params.measure} {q:.3f})")
         return f"best {self.params.measure} {q:.3f}"
+
+    def _weight_text(self) -> str:
+        """The weight rule's part of a success reason (empty when the rule is off)."""
+        ratio = weight_ratio(self.last_grasps)
+        if not self.params.weight_rule or ratio is None or self.best is None:
+            return ""
+        gs, s = self.last_grasps, self.params.weight_safety
+        return (f", q_gravity at mu {gs.design_mu:g} {self.best.q_gravity_design:.3f} >= "
+                f"{s:g} x W/G {ratio:.3f} (estimated {1e3 * gs.mass_kg:.0f} g, "
+                f"{gs.grip_force_n:g} N a pad)")
 
     def _feasible(self) -> np.ndarray | None:
         """Cells predicted to overlap the model enough to register (None: no prediction)."""
