@@ -478,15 +478,16 @@ class LoopParams:
         the object's estimated weight per pad force, ``W_est / G`` (``GraspSet.mass_kg``,
         the volume estimate times ``ExecutableParams.density_kg_m3``, over
         ``GripperParams.grip_force_n``): the grasp must hold the weight the robot expects
-        with this margin at the friction it designs for. Calibrated on the physics outcomes of
-        the shared objects at several densities (``scripts/weight_calibration.py``,
-        docs/physics.md). 0 turns the rule off (the threshold alone, as before). The report
-        criterion ignores it.
+        with this margin. 3: calibrated on the physics outcomes of the shared objects at four
+        densities each (``scripts/weight_calibration.py``, docs/physics.md): of the 452 of
+        1068 (grasp, density) samples the rule accepts, 99.6 % held at mu 0.5 and 95.1 % at
+        mu 0.3 (the smallest factor with >= 95 % at both, 2.95, rounded up). 0 turns the rule
+        off (the threshold alone, as before). The report criterion ignores it.
     """
 
     criterion: str = "executable"
     quality_threshold: float | None = None
-    weight_safety: float = 1.0
+    weight_safety: float = 3.0
     max_views: int = 12
     earlier_grasps: str = "rescore"
     #: Elevation of the initial views, degrees (the report's 8 start at 45 deg).
@@ -727,10 +728,13 @@ class ExecutableParams:
         ``Qd`` keeps whatever this says).
     design_mu : float
         The friction coefficient ``q_gravity_design`` (the weight rule's
-        :func:`~services.grasp.wrench.gravity_resistance`) is computed at: the lowest friction
-        the grasps are meant to hold at (0.3: rubber pads on a dry or dusty cardboard, plastic
-        or glazed surface; issue 10's second target), not the search's optimistic
-        ``GraspParams.mu`` (0.5), which ``q_gravity`` keeps.
+        :func:`~services.grasp.wrench.gravity_resistance`) is computed at. 0.5, the search's
+        ``GraspParams.mu``, by measurement (``scripts/weight_calibration.py``, docs/physics.md):
+        against the physics at mu 0.3 the margin ``q_gravity / (W_est / G)`` at 0.5 ranks
+        held above dropped better than the same at 0.3 (AUC 0.861 against 0.814) and, at equal
+        held fractions, accepts more grasps (455 of 1068 against 403) and costs no views on
+        the stone (0.3: 3.12 -> 3.38); ``weight_safety`` carries the margin for a lower
+        friction instead (3 at 0.5 ~ 1.8 at 0.3).
     density_kg_m3 : float
         The density the robot assumes to turn the volume estimate (:mod:`services.grasp.com`)
         into a weight (the robot cannot measure it from range scans). 1000 kg/m^3: water, a
@@ -754,7 +758,7 @@ class ExecutableParams:
     palm_voxel_m: float = 5e-3
     rank_by: str = "q_gravity"
     com_estimate: str = "volume"
-    design_mu: float = 0.3
+    design_mu: float = 0.5
     density_kg_m3: float = 1000.0
 
     def __post_init__(self):

@@ -136,7 +136,7 @@ def test_byte_count_mismatch():
 def test_wrong_schema_version():
     w = _scan_wire()
     w["v"] = 99
-    with pytest.raises(DecodeError, match=r"expected schema version 3, got 99 \(sent by a newer"):
+    with pytest.raises(DecodeError, match=r"expected schema version 4, got 99 \(sent by a newer"):
         decode(msgpack.packb(w))
 
 
@@ -147,7 +147,7 @@ def test_old_grasp_messages_are_rejected_naming_the_change():
     from common.codec import SCHEMA_VERSION, encode
     from common.messages import Grasp
 
-    assert SCHEMA_VERSION == 3
+    assert SCHEMA_VERSION == 4
     g = Grasp(p1=np.zeros(3), p2=np.ones(3), n1=np.array([-1.0, 0, 0]), n2=np.array([1.0, 0, 0]),
               width=1.0)
     w = msgpack.unpackb(encode(g), raw=False)
@@ -156,7 +156,7 @@ def test_old_grasp_messages_are_rejected_naming_the_change():
     w["v"] = 1
     for f in ("approach", "T_world_gripper", "clearance_m", "opening_m", "q_gravity"):
         del w["f"][f]
-    with pytest.raises(DecodeError, match=r"Grasp: expected schema version 3, got 1 \(sent by "
+    with pytest.raises(DecodeError, match=r"Grasp: expected schema version 4, got 1 \(sent by "
                                           r"an older nbv-grasp; v2: Grasp gained approach.*; "
                                           r"v3: GraspSet gained mu"):
         decode(msgpack.packb(w, use_bin_type=True))
