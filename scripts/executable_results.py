@@ -1,7 +1,13 @@
 """Executable grasps in the loop, checked in physics: ``nbv evaluate --physics`` under both
-criteria (``report``: Q >= 0.75; ``executable``: an executable grasp with q_gravity >= 0.35)
-at mu 0.5 and 0.3, on the built-in objects, every YCB mesh and the bunny scans (against the
-bunny's reconstructed mesh). Prints the Markdown table of docs/physics.md.
+criteria (``report``: Q >= 0.75; ``executable``: an executable grasp with q_gravity >= 0.35
+that holds 3 x the object's estimated weight, ``LoopParams.weight_safety``) at mu 0.5 and 0.3,
+on the built-in objects, every YCB mesh and the bunny scans (against the bunny's
+reconstructed mesh). Prints the Markdown table of docs/physics.md.
+
+The ``held`` and start-check columns are ``nbv evaluate``'s summary: fractions of all runs, the
+final (best-so-far) grasp of a run that ended without success simulated as well (the grasp the
+robot would *not* execute); ``returned grasps held`` counts only the grasps of the successful
+runs, the ones a run returns as its result.
 
     python scripts/executable_results.py [--out DIR] [--strategy seed|ig|antipodal]
                                          # about 10 minutes on 2 cores (seed)
@@ -51,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for name, flags in objects():
         for crit in args.criteria:
-            cells = []
+            cells, runs = [], []
             for mu in ("0.5", "0.3"):
                 path = out / f"{args.strategy}_{crit}_{name.replace(' ', '_')}_mu{mu}.json"
                 cmd = [sys.executable, "-m", "services.cli", "evaluate", *flags, "--strategy",
@@ -59,13 +65,20 @@ def main(argv: list[str] | None = None) -> int:
                        "--physics-mu", mu, "--json", str(path)]
                 subprocess.run(cmd, check=True, cwd=ROOT, stderr=subprocess.DEVNULL)
                 cells.append(json.loads(path.read_text())["summary"])
+                runs.append(json.loads(path.read_text())["runs"])
             s5, s3 = cells
+            returned = []
+            for rs in runs:
+                ok = [r for r in rs if r["success"]]
+                returned.append(f"{sum(bool((r.get('physics') or {}).get('held')) for r in ok)}"
+                                f"/{len(ok)}")
             rows.append(f"| {name} | {crit} | {s5['success_rate']:.2f} | {s5['mean_views']:.2f} "
                         f"| {s5['physics_success']:.2f} | {s3['physics_success']:.2f} "
-                        f"| {s5['table_collisions']:.2f} | {s5['pad_overlaps']:.2f} |")
+                        f"| {s5['table_collisions']:.2f} | {s5['pad_overlaps']:.2f} "
+                        f"| {returned[0]} | {returned[1]} |")
     print("| object | criterion | success | mean views | held, mu 0.5 | held, mu 0.3 | "
-          "table collision | open pad in object |")
-    print("|---|---|---|---|---|---|---|---|")
+          "table collision | open pad in object | returned grasps held, mu 0.5 | mu 0.3 |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     print("\n".join(rows))
     return 0
 

@@ -4,7 +4,9 @@ The rule (``LoopParams.weight_safety``, docs/physics.md): a grasp ends a search 
 ``q_gravity_design`` (its ``q_gravity`` at ``ExecutableParams.design_mu``, about the volume
 estimate of the centre of mass, with the pads' support levers) is at least ``s`` times the
 object's *estimated* weight per pad force, ``W_est / G`` (the volume estimate of
-``services.grasp.com`` times the assumed density, over ``GripperParams.grip_force_n``).
+``services.grasp.com`` times the assumed density, over ``GripperParams.grip_force_n``). Two
+design frictions are compared: 0.3 (``q_gravity_design`` here) and the search's 0.5
+(``q_gravity``); the tree's default is the one this measurement chose (0.5, ``s`` = 3).
 
 For every object of ``scripts/executable_results.py`` this reruns the runs of
 ``nbv evaluate --strategy seed --seed 0 --criterion executable --weight-safety 0`` in process
@@ -68,6 +70,10 @@ def collect(name, flags, per_step, final_k, levels, log):
     scanner = scanner_from_args(a)
     loop = loop_params_from_args(a)
     perception = perception_params_from_args(a)
+    # q_gravity_design at mu 0.3, to compare with q_gravity (mu 0.5); the runs (rule off) do
+    # not depend on it.
+    perception = dataclasses.replace(perception, executable=dataclasses.replace(
+        perception.executable, design_mu=0.3))
     ex = perception.executable
     mesh = physics_mesh(scanner.source, a.physics_mesh)
     pads = PadGripper.from_gripper(perception.gripper)
@@ -214,7 +220,7 @@ def main(argv=None) -> int:
         sub = [x for x in samples if x["object"] == nm]
         lv = sorted({round(x["w_over_g_true"], 2) for x in sub})
         cells = []
-        for s, n, h5, h3 in table(sub, "q_gravity_design", True, cands):
+        for _s, n, h5, h3 in table(sub, "q_gravity_design", True, cands):
             cells.append(f"{n}: {h5:.2f} / {h3:.2f}" if n else "0")
         print(f"| {nm} | {', '.join(f'{v:g}' for v in lv)} | " + " | ".join(cells) + " |")
     print("\nthe same with the rule on q_gravity at mu 0.5 (s x 0.5 / 0.3 for the same "

@@ -143,3 +143,24 @@ def test_the_grasp_stage_estimates_the_weight_and_the_design_quality():
                               params=ExecutableParams(density_kg_m3=2500.0))
     assert dense.mass_kg == pytest.approx(2.5 * ex.mass_kg)
     np.testing.assert_array_equal(dense.q_gravity, ex.q_gravity)   # the ranking is unchanged
+
+
+def test_a_run_whose_last_cloud_has_no_executable_grasp_still_names_the_weight():
+    # View 1: one executable grasp, refused for the weight; view 2: none executable at all.
+    from common.viewsphere import make_view_sphere
+
+    loop = LoopParams(criterion="executable", weight_safety=1.5, max_views=2)
+    sphere = make_view_sphere("report17")
+    planner = Planner(sphere, FixedStrategy([1, 2, 3]), loop)
+    ok = m.RegistrationReport(view_id=1, accepted=True, reason="", rule="first", n_points=1000,
+                              correspondences=0, mean_error_mm=None, fitness=0.0,
+                              T_world_sensor=np.eye(4))
+    normals = np.tile([1.0, 0, 0], (5, 1))
+    d = planner.observe(0, ok, normals, _set(0.800, [_grasp(0.8, 0.48)]))
+    assert not d.stop
+    none = dataclasses.replace(_set(0.800, []), n_views=2, force_closure=40)
+    d = planner.observe(d.next_row, ok, normals, none)
+    assert d.stop and not d.success
+    assert ("no executable grasp for this gripper: 40 force-closure grasps on the last cloud, "
+            "none it can execute; those of an earlier cloud (1 views) did not hold the "
+            "estimated weight: 800 g (W/G 0.52 at 15 N a pad)") in d.reason, d.reason

@@ -281,6 +281,9 @@ class Planner:
         self.last_force_closure = 0
         #: The last accepted cloud's grasp set (its weight estimate: the weight rule).
         self.last_grasps: m.GraspSet | None = None
+        #: The last cloud whose executable grasps the weight rule refused (all of them), and
+        #: the best of them (for a "no executable grasp" that names the weight).
+        self.weight_refused: tuple[m.GraspSet, m.Grasp] | None = None
 
     # -- bookkeeping ---------------------------------------------------------------
     def view_dict(self, row: int) -> dict:
@@ -356,6 +359,10 @@ class Planner:
                                     self.params.measure,
                                     self.params.weight_safety if self.params.weight_rule
                                     else 0.0)
+            if (self.best is not None and self.params.weight_rule
+                    and not holds_weight(self.best, weight_ratio(grasps),
+                                         self.params.weight_safety)):
+                self.weight_refused = (grasps, self.best)
             record["patches"] = int(self.last_normals.shape[0])
         else:
             self.excluded.append(row)
@@ -400,19 +407,29 @@ class Planner:
         if self.params.measure == "quality":
             return f"best quality {q:.3f}"
         if self.best is None and self.last_force_closure > 0:
-            return (f"no executable grasp for this gripper: {self.last_force_closure} "
+            text = (f"no executable grasp for this gripper: {self.last_force_closure} "
                     f"force-closure grasps on the last cloud, none it can execute")
-        ratio = weight_ratio(self.last_grasps)
+            if self.weight_refused is not None:
+                gs, g = self.weight_refused
+                text += (f"; those of an earlier cloud ({gs.n_views} views) did not hold the "
+                         f"estimated weight: {self._refusal_text(gs, g)}")
+            return text
         if (self.best is not None and self.params.weight_rule
-                and not holds_weight(self.best, ratio, self.params.weight_safety)):
-            s, gs = self.params.weight_safety, self.last_grasps
-            best_d = max(float(g.q_gravity_design or 0.0) for g in gs.executable)
+                and not holds_weight(self.best, weight_ratio(self.last_grasps),
+                                     self.params.weight_safety)):
             return (f"no executable grasp for this gripper holds the estimated weight: "
-                    f"{1e3 * gs.mass_kg:.0f} g (W/G {ratio:.2f} at {gs.grip_force_n:g} N a pad) "
-                    f"needs q_gravity at mu {gs.design_mu:g} >= {s:g} x {ratio:.2f} = "
-                    f"{s * ratio:.2f}, best {best_d:.2f} of {len(gs.executable)} executable "
-                    f"grasps on the last cloud (best {self.params.measure} {q:.3f})")
+                    f"{self._refusal_text(self.last_grasps, self.best)} (best "
+                    f"{self.params.measure} {q:.3f})")
         return f"best {self.params.measure} {q:.3f}"
+
+    def _refusal_text(self, gs: m.GraspSet, best: m.Grasp) -> str:
+        """What the weight rule asked of a grasp set's grasps, and the best they gave."""
+        s, ratio = self.params.weight_safety, weight_ratio(gs)
+        best_d = max(float(g.q_gravity_design or 0.0) for g in gs.executable)
+        return (f"{1e3 * gs.mass_kg:.0f} g (W/G {ratio:.2f} at {gs.grip_force_n:g} N a pad) "
+                f"needs q_gravity at mu {gs.design_mu:g} >= {s:g} x {ratio:.2f} = "
+                f"{s * ratio:.2f}, best {best_d:.2f} of {len(gs.executable)} executable "
+                f"grasps on the {'last ' if gs is self.last_grasps else ''}cloud")
 
     def _weight_text(self) -> str:
         """The weight rule's part of a success reason (empty when the rule is off)."""
