@@ -173,11 +173,16 @@ def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> Non
     default_gripper = PerceptionParams().gripper.name
     g.add_argument("--gripper", choices=sorted(GRIPPERS), default=None,
                    help=f"gripper preset (common.params.GRIPPERS; {default_gripper})")
+    g.add_argument("--grip-force", type=float, default=None, metavar="N",
+                   help=f"squeeze of each pad, newtons: what the weight rule divides the "
+                        f"estimated weight by and the physics check's pads squeeze with "
+                        f"(GripperParams.grip_force_n: "
+                        f"{PerceptionParams().gripper.grip_force_n:g})")
 
 
 def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
-    """:class:`PerceptionParams` with ``--mu``, ``--top-k`` and ``--gripper`` applied
-    (defaults otherwise)."""
+    """:class:`PerceptionParams` with ``--mu``, ``--top-k``, ``--gripper`` and
+    ``--grip-force`` applied (defaults otherwise)."""
     base = PerceptionParams()
     top_k = _get(args, "top_k", base.top_k)
     if top_k < 1:
@@ -186,6 +191,9 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
     grasps = base.grasps if mu is None else dataclasses.replace(base.grasps, mu=mu)
     name = getattr(args, "gripper", None)
     gripper = base.gripper if name is None else GRIPPERS[name]
+    force = getattr(args, "grip_force", None)
+    if force is not None:
+        gripper = dataclasses.replace(gripper, grip_force_n=float(force))
     # --executable / --no-executable decide when given; else a command with a --criterion
     # runs the search when its criterion needs it, and one without (the grasp service, which
     # serves runs of either criterion) follows the tree's default.

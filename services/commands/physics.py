@@ -33,6 +33,9 @@ def add_physics_args(p, prefix: str = "") -> None:
     g.add_argument("--gripper", choices=sorted(GRIPPERS), default=None,
                    help=f"the gripper whose pads are simulated (and, for nbv evaluate, the one "
                         f"the executable search plans for) ({PerceptionParams().gripper.name})")
+    g.add_argument("--grip-force", type=float, default=None, metavar="N",
+                   help=f"squeeze of each simulated pad, newtons (and, for nbv evaluate, the one "
+                        f"the weight rule assumes) ({PerceptionParams().gripper.grip_force_n:g})")
     g.add_argument(f"--{prefix}mu", dest="physics_mu", type=float, default=d.mu,
                    help=f"friction coefficient of the simulation ({d.mu:g})")
     g.add_argument(f"--{prefix}mesh", dest="physics_mesh", default=None, metavar="FILE",
