@@ -223,9 +223,9 @@ def main(argv=None) -> int:
         for _s, n, h5, h3 in table(sub, "q_gravity_design", True, cands):
             cells.append(f"{n}: {h5:.2f} / {h3:.2f}" if n else "0")
         print(f"| {nm} | {', '.join(f'{v:g}' for v in lv)} | " + " | ".join(cells) + " |")
-    print("\nthe same with the rule on q_gravity at mu 0.5 (s x 0.5 / 0.3 for the same "
-          "nominal margin):\n")
-    cands5 = [round(c * 0.5 / 0.3, 2) for c in cands]
+    print("\nthe same with the rule on q_gravity at mu 0.5 (the tree's default form; s = 3 "
+          "the default factor):\n")
+    cands5 = [2.0, 2.5, 3.0, 3.5]
     print("| object | " + " | ".join(f"s = {s:g}" for s in cands5) + " |")
     print("|---|" + "---|" * len(cands5))
     for nm in names:
