@@ -28,7 +28,9 @@ METHODS = ("point_to_plane", "point_to_point")
 #: What ends a search (:attr:`LoopParams.criterion`) -> (the ``Grasp`` field it ranks and
 #: judges by, its default threshold). ``report``: the report's Q >= 0.75 (section 5.5).
 #: ``executable``: an executable grasp with ``q_gravity`` >= 0.35, calibrated on the physics
-#: study so that the grasps above it held in every condition (docs/grasping.md, section 4.5).
+#: study so that the grasps above it held in every condition (docs/grasping.md, section 4.5),
+#: which also holds ``LoopParams.weight_safety`` times the object's estimated weight (the
+#: weight rule; docs/physics.md).
 CRITERIA = {"report": ("quality", 0.75), "executable": ("q_gravity", 0.35)}
 #: Gravitational acceleration, m/s^2 (the physics check's ``gravity``; weight = mass x this).
 GRAVITY_M_S2 = 9.81
