@@ -120,6 +120,10 @@ def add_loop_args(parser: argparse.ArgumentParser, group: str = "loop conditions
                         f"runs the executable-grasp search) ({_L.criterion})")
     g.add_argument("--threshold", type=float, default=None,
                    help=f"the criterion's measure that ends the search ({defaults})")
+    g.add_argument("--weight-safety", type=float, default=_L.weight_safety, metavar="S",
+                   help=f"executable criterion: the grasp must also hold S x the object's "
+                        f"estimated weight at the design friction (q_gravity_design >= S x "
+                        f"W_est / G); 0: off ({_L.weight_safety:g})")
     g.add_argument("--mu", type=float, default=None,
                    help=f"friction coefficient (GraspParams.mu: {_G.mu:g})")
     g.add_argument("--max-views", type=int, default=_L.max_views,
@@ -136,6 +140,7 @@ def loop_params_from_args(args: argparse.Namespace) -> LoopParams:
     return dataclasses.replace(
         _L, criterion=_get(args, "criterion", _L.criterion),
         quality_threshold=_get(args, "threshold", _L.quality_threshold),
+        weight_safety=_get(args, "weight_safety", _L.weight_safety),
         max_views=_get(args, "max_views", _L.max_views),
         earlier_grasps=_get(args, "earlier_grasps", _L.earlier_grasps),
         vote=dataclasses.replace(_L.vote,
@@ -168,11 +173,16 @@ def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> Non
     default_gripper = PerceptionParams().gripper.name
     g.add_argument("--gripper", choices=sorted(GRIPPERS), default=None,
                    help=f"gripper preset (common.params.GRIPPERS; {default_gripper})")
+    g.add_argument("--grip-force", type=float, default=None, metavar="N",
+                   help=f"squeeze of each pad, newtons: what the weight rule divides the "
+                        f"estimated weight by and the physics check's pads squeeze with "
+                        f"(GripperParams.grip_force_n: "
+                        f"{PerceptionParams().gripper.grip_force_n:g})")
 
 
 def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
-    """:class:`PerceptionParams` with ``--mu``, ``--top-k`` and ``--gripper`` applied
-    (defaults otherwise)."""
+    """:class:`PerceptionParams` with ``--mu``, ``--top-k``, ``--gripper`` and
+    ``--grip-force`` applied (defaults otherwise)."""
     base = PerceptionParams()
     top_k = _get(args, "top_k", base.top_k)
     if top_k < 1:
@@ -181,6 +191,9 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
     grasps = base.grasps if mu is None else dataclasses.replace(base.grasps, mu=mu)
     name = getattr(args, "gripper", None)
     gripper = base.gripper if name is None else GRIPPERS[name]
+    force = getattr(args, "grip_force", None)
+    if force is not None:
+        gripper = dataclasses.replace(gripper, grip_force_n=float(force))
     # --executable / --no-executable decide when given; else a command with a --criterion
     # runs the search when its criterion needs it, and one without (the grasp service, which
     # serves runs of either criterion) follows the tree's default.
