@@ -132,17 +132,18 @@ def wait_ready(session, keys, timeout_s: float = 30.0, check=None, robot: str = 
         Naming what was still missing after ``timeout_s``.
     """
     from common.scanner_client import fetch_views
-    from common.transport import AliveWatch, TransportError
+    from common.transport import TransportError, list_alive
     from services.recorder.main import fetch_recordings
     from services.registry import pipeline
 
     missing = "every service"
-    # Liveliness tokens as they come (no query per look: a listing waits up to its timeout for
-    # the info of a service still starting, and a stop signal would wait with it).
-    watch = AliveWatch(session, keys)
+    # A listing, not a liveliness subscriber (common.transport.AliveWatch): with one declared
+    # in the caller's session, later liveliness queries of that session came back empty at
+    # times (tests/test_reliability_hostile.py failed 1-2 of 5 runs; zenoh 1.x, not
+    # understood), and the caller's session is not ours to change.
     try:
         for _ in _deadline_loop(timeout_s, "the services to be ready", check):
-            alive = set(watch.services())
+            alive = {a.service for a in list_alive(session, 1.0, keys=keys)}
             absent = [s for s in pipeline() if s not in alive]
             if absent:
                 missing = f"service(s) {', '.join(absent)} (alive: {sorted(alive)})"
@@ -156,8 +157,6 @@ def wait_ready(session, keys, timeout_s: float = 30.0, check=None, robot: str = 
             return
     except TimeoutError as exc:
         raise TimeoutError(f"{exc}; still missing: {missing}") from None
-    finally:
-        watch.close()
 
 
 def make_run_id(tag: str = "run") -> str:
