@@ -96,6 +96,9 @@ class RunModel:
 
 
 def setup(ctx: ServiceContext) -> None:
+    # The core's imports (open3d and scipy: ~1.4 s) now, before the service says it is ready,
+    # not on its first scan: that scan would otherwise outlast a planner's re-send interval.
+    import services.fusion.fusion  # noqa: F401
     from common.params_cli import perception_params_from_args
     from common.pool import Pool
     from common.runlog import RunLog, default_root

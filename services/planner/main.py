@@ -564,6 +564,10 @@ def setup(ctx: ServiceContext):
                          f"{a.retry_interval} and {a.step_delay}")
     timeouts = Timeouts(a.views_timeout, a.scan_timeout, a.stage_timeout, a.retry_interval,
                         a.step_delay)
+    # The cores' imports (scipy: ~0.4 s) before the service is ready, not in the first run.
+    import services.planner.planner  # noqa: F401
+    import services.planner.requests  # noqa: F401
+    import services.planner.strategies  # noqa: F401
     from common.pool import Pool
     from common.runlog import default_root
     root = default_root(a.run_log)
