@@ -196,10 +196,6 @@ def _checker(hint):
     return _anything
 
 
-def _hint_ok(value, hint) -> bool:
-    return _checker(hint)(value)
-
-
 def _loose(hint) -> bool:
     """Whether a value of ``hint`` may hold a message that is not named in it (``Any``, a bare
     ``list``/``tuple``/``dict``, an unknown class): validated by looking, as before."""

@@ -39,8 +39,8 @@ class ViewsCache:
     A scanner's object and view sphere are fixed for the life of its process, so the answer
     is kept per robot until a scanner's liveliness token (``<prefix>/alive/scanner/*``) comes
     or goes -- a scanner restarted, replaced or started for another robot -- and asked again
-    after that. Saves the planner one query round trip at the start of every run (measured
-    ~4 ms of a 2-view block run on loopback, docs/deploy.md "Transport cost").
+    after that. Saves the planner one query round trip at the start of every run
+    (docs/deploy.md "Transport cost").
 
     An answer that was in flight while a token changed is not kept (a generation count), so
     a restart can never leave the views of the process it replaced behind.

@@ -15,7 +15,8 @@ timeline; across hosts they do not (trace one host at a time). Lines are short s
 
 ``nbv bench --distributed --breakdown`` turns a trace into the per-run account of
 docs/deploy.md ("Transport cost"): stage compute, encoding, decoding, and the rest (router
-hops, wake-ups, the planner's own work). Tracing costs about 10 us an event.
+hops, wake-ups, the planner's own work). An event costs about 3 us traced and 0.14 us
+with tracing off (20,000 events in one process, this 2-core host).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import os
 import threading
 import time
 
-__all__ = ["TRACE_ENV", "enabled", "start", "stop", "event", "set_process_name", "read_trace"]
+__all__ = ["TRACE_ENV", "start", "stop", "event", "set_process_name", "read_trace"]
 
 #: Environment variable naming the trace file (unset or empty: no tracing).
 TRACE_ENV = "NBV_TRACE"
@@ -33,10 +34,6 @@ _path = os.environ.get(TRACE_ENV) or None
 _name = "client"
 _lock = threading.Lock()
 _fd: int | None = None
-
-
-def enabled() -> bool:
-    return _path is not None
 
 
 def start(path) -> None:

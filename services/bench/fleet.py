@@ -63,6 +63,15 @@ class RobotCell:
             self.scanner_argv())))
 
 
+def alive_counts(session, keys) -> dict[str, int]:
+    """``{service: live instances}`` from one liveliness listing."""
+    from collections import Counter
+
+    from common.transport import list_alive
+
+    return dict(Counter(a.service for a in list_alive(session, 1.0, keys=keys)))
+
+
 @dataclass(frozen=True)
 class FleetRun:
     run_id: str
@@ -254,15 +263,13 @@ class Fleet:
     def wait_ready(self, session, keys, timeout_s: float = 120.0) -> None:
         """Until every child is alive (liveliness) and each robot's scanner serves views."""
         from common.scanner_client import fetch_views
-        from common.transport import TransportError, list_alive
+        from common.transport import TransportError
 
         deadline = time.monotonic() + timeout_s
         want = self.expected()
         while True:
             self.check()
-            alive: dict = {}
-            for a in list_alive(session, 1.0, keys=keys):
-                alive[a.service] = alive.get(a.service, 0) + 1
+            alive = alive_counts(session, keys)
             if all(alive.get(s, 0) >= n for s, n in want.items()):
                 break
             if time.monotonic() > deadline:
@@ -458,7 +465,7 @@ def client_main(argv: list[str] | None = None) -> int:
     import json
 
     from common.keys import KeySpace
-    from common.transport import list_alive, open_session
+    from common.transport import open_session
     from common.zenoh_config import make_config
 
     p = argparse.ArgumentParser(prog="python -m services.bench.fleet")
@@ -477,9 +484,7 @@ def client_main(argv: list[str] | None = None) -> int:
                       wait_connected_s=10.0) as session:
         deadline = time.monotonic() + a.timeout
         while True:
-            alive: dict = {}
-            for info in list_alive(session, 1.0, keys=keys):
-                alive[info.service] = alive.get(info.service, 0) + 1
+            alive = alive_counts(session, keys)
             if all(alive.get(s, 0) >= n for s, n in want.items()):
                 break
             if time.monotonic() > deadline:

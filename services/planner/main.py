@@ -96,6 +96,19 @@ class RunFailed(RuntimeError):
     """A stage did not answer or reported an error; the text is the run's reason."""
 
 
+@dataclass(frozen=True)
+class Shared:
+    """What every run of one planner shares, set up once (:func:`setup`): the scanners'
+    views (:class:`common.scanner_client.ViewsCache`), which services are alive
+    (:class:`common.transport.AliveWatch`: ``--require`` and the hints of a stage's timeout)
+    and one thread for every run's inputs (:class:`common.transport.Dispatcher`).
+    ``None`` in :func:`execute` and :class:`_Inbox`: ask and subscribe per run instead."""
+
+    views: object
+    watch: object
+    dispatcher: object
+
+
 class _Inbox:
     """The run's subscriptions (the planner's declared inputs: the run's registration
     reports, patches and grasp sets, and the pipeline's error keys), each feeding a queue the
@@ -104,18 +117,19 @@ class _Inbox:
     planner does not subscribe to them at all (a cloud is megabytes)."""
 
     def __init__(self, ctx: ServiceContext, run_id: str, clouds: bool = False,
-                 dispatcher=None):
+                 shared: Shared | None = None):
         from common.cache import BoundedCache
         from common.codec import MESSAGE_TYPES
         from common.transport import subscribe
 
-        self.ctx, self.run_id = ctx, run_id
+        self.ctx, self.run_id, self.shared = ctx, run_id, shared
         self.queues: dict[type, queue.Queue] = {}
         self.errors: queue.Queue = queue.Queue()
         self.keys: dict[type, str] = {}
         self.clouds = BoundedCache(CLOUDS_KEPT, "CLOUDS_KEPT") if clouds else None
         k = ctx.keys
-        opts = {"error_key": ctx.error_key, "service": ctx.name, "dispatcher": dispatcher}
+        opts = {"error_key": ctx.error_key, "service": ctx.name,
+                "dispatcher": None if shared is None else shared.dispatcher}
         self._subs = []
         for port in DECLARATION.inputs:
             t = MESSAGE_TYPES[port.message]
@@ -226,8 +240,9 @@ class _Inbox:
                 retry()
                 next_retry = time.monotonic() + retry_s
             if time.monotonic() >= deadline:
+                hint = _alive_hint(self.ctx, service, self.shared)
                 raise RunFailed(f"{service} did not publish {what} on {self.keys[msg_type]} "
-                                f"within {timeout_s:g} s{_alive_hint(self.ctx, service)}")
+                                f"within {timeout_s:g} s{hint}")
 
     def close(self) -> None:
         for sub in self._subs:
@@ -235,11 +250,15 @@ class _Inbox:
             self.ctx.untrack(sub)
 
 
-def _alive_hint(ctx: ServiceContext, service: str) -> str:
+def _alive_hint(ctx: ServiceContext, service: str, shared: Shared | None = None) -> str:
+    """Whether ``service`` is alive, for a timeout's message. With ``shared``, from its
+    liveliness watch: a liveliness query in a session that also holds a liveliness
+    subscriber came back empty at times (see :func:`services.runtime.stack.wait_ready`)."""
     from common.transport import list_alive
 
     try:
-        alive = {a.service for a in list_alive(ctx.session, 0.5, keys=ctx.keys)}
+        alive = (set(shared.watch.services()) if shared is not None else
+                 {a.service for a in list_alive(ctx.session, 0.5, keys=ctx.keys)})
     except Exception as exc:  # only a hint for the message: never hide the real failure
         return f" (liveliness unknown: {exc})"
     if service in alive:
@@ -248,16 +267,13 @@ def _alive_hint(ctx: ServiceContext, service: str) -> str:
 
 
 def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(),
-            views_cache=None, deferred: list | None = None, watch=None,
-            dispatcher=None) -> RunResult:
+            shared: Shared | None = None, deferred: list | None = None) -> RunResult:
     """Run one grasp search over the network; never raises for a stage failure.
 
-    ``views_cache``: a :class:`common.scanner_client.ViewsCache` (``None``: ask the scanner
-    for its views). ``deferred``: a list to append the run's clean-up to (undeclaring its
-    subscriptions, a few ms) for the caller to run after it has published the result, rather
-    than before. ``watch``: an :class:`common.transport.AliveWatch` for ``--require``.
-    ``dispatcher``: a :class:`common.transport.Dispatcher` for the run's subscriptions
-    (``None``: a thread each)."""
+    ``shared``: the planner's :class:`Shared` objects (``None``: ask the scanner for its
+    views, list liveliness, a thread per subscription). ``deferred``: a list to append the
+    run's clean-up to (undeclaring its subscriptions, a few ms) for the caller to run after
+    it has published the result, rather than before."""
     from common.scanner_client import fetch_views
     from common.transport import TransportError, publish
     from common.viewsphere import sphere_document
@@ -267,13 +283,13 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
 
     keys, obj, planner = ctx.keys, req.object, None
     needs_cloud = req.strategy in MODEL_STRATEGIES  # it plans on the fused model
-    inbox = _Inbox(ctx, req.run_id, clouds=needs_cloud, dispatcher=dispatcher)
+    inbox = _Inbox(ctx, req.run_id, clouds=needs_cloud, shared=shared)
     log = _run_log(ctx, req.run_id)
     if log is not None:
         log.repair()  # resuming: the planner that wrote it may have died mid-write
     logged = [] if log is None else log.records()
     try:
-        _wait_required(ctx, watch)
+        _wait_required(ctx, None if shared is None else shared.watch)
         views = next((r for r in logged if r.kind == "views"), None)
         if views is not None:  # resuming: plan on the sphere the run started with
             from common.viewsphere import sphere_from_document
@@ -281,8 +297,8 @@ def execute(ctx: ServiceContext, req: RunRequest, timeouts: Timeouts = Timeouts(
         else:
             try:
                 obj, sphere = (fetch_views(ctx.session, keys, timeouts.views_s, req.robot)
-                               if views_cache is None else
-                               views_cache.get(timeouts.views_s, req.robot))
+                               if shared is None else
+                               shared.views.get(timeouts.views_s, req.robot))
             except TransportError as exc:
                 raise RunFailed(f"scanner{_of_robot(req.robot)} did not give its views: "
                                 f"{exc}") from exc
@@ -575,14 +591,11 @@ def setup(ctx: ServiceContext):
     ctx.on_close(pool.close)
     runs = _Runs(root, pool)
     from common.scanner_client import ViewsCache
-    views_cache = ViewsCache(ctx.session, ctx.keys)
-    ctx.on_close(views_cache.close)
-    from common.transport import AliveWatch
-    watch = AliveWatch(ctx.session, ctx.keys)
-    ctx.on_close(watch.close)
-    from common.transport import Dispatcher
-    dispatcher = Dispatcher("planner run inputs")  # one thread for every run's inputs
-    ctx.on_close(dispatcher.close)
+    from common.transport import AliveWatch, Dispatcher
+    shared = Shared(ViewsCache(ctx.session, ctx.keys), AliveWatch(ctx.session, ctx.keys),
+                    Dispatcher("planner run inputs"))
+    for part in (shared.views, shared.watch, shared.dispatcher):
+        ctx.on_close(part.close)
     rescan = threading.Event()  # a planner left: its unfinished runs may be ours now
     pool.on_leave(lambda instance, held: rescan.set())
 
@@ -602,7 +615,7 @@ def setup(ctx: ServiceContext):
         t0 = time.perf_counter()
         deferred: list = []
         try:
-            result = execute(ctx, req, timeouts, views_cache, deferred, watch, dispatcher)
+            result = execute(ctx, req, timeouts, shared, deferred)
             others = [m for m in pool.members() if m != pool.me]
             if ctx.stopping and root is not None and others:
                 # stopped, not crashed: no failed result; the run stays unfinished in the log
