@@ -10,17 +10,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers_clouds import block_seen_from_two_sides
 
 from common.params import ExecutableParams
-from services.fusion.fusion import fuse_scan
 from services.grasp.com import estimate_com, hull_volume_centroid, inside_hull
 from services.grasp.executable import executable_grasps
 from services.grasp.grasps import evaluate_grasps
-from services.grasp.patches import find_patches
 from services.grasp.visibility import VisibilityParams, unknown_space
 from services.grasp.wrench import gravity_resistance
-from services.scanner.objects import load_object
-from services.scanner.scanner import Scanner
 
 
 def _face(origin, u, v, nu, nv, step=1e-3):
@@ -91,13 +88,7 @@ def test_hull_helpers_and_validation():
 
 
 def test_q_gravity_is_about_the_volume_estimate_and_qd_about_the_centroid():
-    scanner = Scanner(load_object("block"), pose_sigma_m=0.0, pose_sigma_deg=0.0, seed=0)
-    st = None
-    for v in [(0.0, 45.0), (180.0, 45.0)]:
-        st, report = fuse_scan(st, scanner.capture(v))
-        assert report.accepted, report.reason
-    patches = find_patches(st.points, st.view_dirs)
-    ev = evaluate_grasps(patches.centres, patches.normals, st.points)
+    st, patches, ev = block_seen_from_two_sides()
     np.testing.assert_array_equal(ev.centroid, st.points.mean(axis=0))   # Qd's, unchanged
     truth = np.array([0.0, 0.0, 0.0215])      # the 44 x 67 x 43 mm block resting on z = 0
     runs = {m: executable_grasps(ev, st.points, st.view_dirs,

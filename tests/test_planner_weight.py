@@ -110,21 +110,12 @@ def test_weight_fields_round_trip_and_validate():
 
 def test_the_grasp_stage_estimates_the_weight_and_the_design_quality():
     # The block (44 x 67 x 43 mm, 127 cm^3) seen from two opposite sides, exact poses.
-    from services.fusion.fusion import fuse_scan
-    from services.grasp.executable import executable_grasps
-    from services.grasp.grasps import evaluate_grasps
-    from services.grasp.patches import find_patches
-    from services.grasp.wrench import gravity_resistance
-    from services.scanner.objects import load_object
-    from services.scanner.scanner import Scanner
+    from helpers_clouds import block_seen_from_two_sides
 
-    scanner = Scanner(load_object("block"), pose_sigma_m=0.0, pose_sigma_deg=0.0, seed=0)
-    st = None
-    for v in [(0.0, 45.0), (180.0, 45.0)]:
-        st, report = fuse_scan(st, scanner.capture(v))
-        assert report.accepted, report.reason
-    patches = find_patches(st.points, st.view_dirs)
-    ev = evaluate_grasps(patches.centres, patches.normals, st.points)
+    from services.grasp.executable import executable_grasps
+    from services.grasp.wrench import gravity_resistance
+
+    st, patches, ev = block_seen_from_two_sides()
     ex = executable_grasps(ev, st.points, st.view_dirs)
     assert len(ex) > 0
     true_volume = 0.044 * 0.067 * 0.043
