@@ -227,7 +227,8 @@ def time_registration_step(case: Case, repeats: int = 5) -> dict:
 
 def time_open3d_baseline(case: Case, repeats: int = 5) -> dict:
     """open3d point-to-plane ICP on the same clouds, from the same nominal pose: the scan's
-    normals (hybrid search, the project's radius and neighbour cap), then
+    normals (hybrid search, the project's radius and neighbour cap, open3d's tensor
+    implementation as the project uses), then
     ``registration_icp`` with the project's tolerance schedule collapsed into one stage at
     ``coarse`` distance (3 tolerances) and its iteration cap, no acceptance checks
     (milliseconds)."""
@@ -243,8 +244,11 @@ def time_open3d_baseline(case: Case, repeats: int = 5) -> dict:
     max_distance = 3.0 * max(case.scan.spacing_m, 1e-3)
 
     def step():
+        # open3d's faster (tensor) normal estimation, the same hybrid search as legacy
+        normals = o3d.t.geometry.PointCloud(o3d.core.Tensor(case.scan_points))
+        normals.estimate_normals(max_nn=p.normal_max_nn, radius=radius)
         source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(case.scan_points))
-        source.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius, p.normal_max_nn))
+        source.normals = o3d.utility.Vector3dVector(normals.point.normals.numpy())
         return reg.registration_icp(source, target, max_distance, np.eye(4),
                                     reg.TransformationEstimationPointToPlane(),
                                     reg.ICPConvergenceCriteria(max_iteration=p.max_iterations))

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from common.geometry import make_T, transform_points
+from common.geometry import centroid, cross_rows, make_T, transform_points
 
 __all__ = ["AXES", "MIN_POINTS", "information_matrix"]
 
@@ -52,8 +52,16 @@ def information_matrix(points, normals, centre, radius_m: float) -> np.ndarray:
     (6, 6) float64
         ``J.T @ J / k`` with rows ``J_i = [((p_i - c) x n_i) / r, n_i]``.
     """
-    J = np.hstack([np.cross(points - centre, normals) / radius_m, normals])
+    J = _jacobian(points, normals, centre, radius_m)
     return J.T @ J / max(len(J), 1)
+
+
+def _jacobian(points, normals, centre, radius_m) -> np.ndarray:
+    """Point-to-plane rows ``[((p - c) x n) / r, n]``, (k, 6)."""
+    J = np.empty((len(points), 6))
+    J[:, :3] = cross_rows(points - centre, normals) / radius_m
+    J[:, 3:] = normals
+    return J
 
 
 
@@ -74,10 +82,11 @@ class Conditioning:
 
 def conditioning(X, pairs, normals, tol) -> Conditioning:
     overlap = X[pairs[:, 0]]
-    c = overlap.mean(axis=0)
+    c = centroid(overlap)
     # The lever is the whole scan's radius: a tilt the overlap hardly feels can still swing
     # the far side of the scan by millimetres.
-    radius = max(float(np.sqrt(np.mean(np.sum((X - c) ** 2, axis=1)))), tol)
+    D = X - c
+    radius = max(float(np.sqrt(np.einsum("ij,ij->", D, D) / max(len(X), 1))), tol)
     w, V = np.linalg.eigh(information_matrix(overlap, normals[pairs[:, 1]], c, radius))
     w = np.clip(w, 0.0, None)
     rel = w / w[-1] if w[-1] > 0 else np.zeros(6)
@@ -100,7 +109,7 @@ def frozen_axes(frozen_basis) -> tuple[str, ...]:
 def _gauss_newton_step(x, q, n, c, radius, method):
     """Normal equations ``(H, g)`` of one ICP step in ``(r * rotvec about c, t)``."""
     if method == "point_to_plane":
-        J = np.hstack([np.cross(x - c, n) / radius, n])
+        J = _jacobian(x, n, c, radius)
         return J.T @ J, J.T @ np.sum((x - q) * n, axis=1)
     a = (x - c) / radius
     # The residual x - q moves by w x a + t, so its Jacobian is [-[a]_x, I].

@@ -16,7 +16,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from common.geometry import as_points, invert_T, transform_points
+from common.geometry import as_points, invert_T, max_extent, transform_points
 from common.messages import FusedCloud, RegistrationReport, Scan
 from common.params import RegistrationParams
 from services.fusion.degeneracy import MIN_POINTS
@@ -143,11 +143,11 @@ def to_report(scan: Scan, result: RegistrationResult, T_nominal, T_truth_model=N
 def _first(scan: Scan, P, T, d, params: RegistrationParams, t0) -> tuple[FusionState,
                                                                           RegistrationReport]:
     tol = params.tolerance(scan.spacing_m)
-    spread = float(np.ptp(P, axis=0).max()) if len(P) else 0.0
-    if len(P) < MIN_POINTS or spread <= tol:
+    extent = max_extent(P)
+    if len(P) < MIN_POINTS or extent <= tol:
         raise ValueError(f"fuse_scan: the first scan starts the model; expected at least "
                          f"{MIN_POINTS} points spanning more than {tol * 1e3:.3g} mm, got "
-                         f"{len(P)} spanning {spread * 1e3:.3g} mm")
+                         f"{len(P)} spanning {extent * 1e3:.3g} mm")
     X = transform_points(T, P)
     normals = estimate_normals(X, params.normal_radius_factor * scan.spacing_m,
                                params.normal_max_nn, towards=d)

@@ -50,7 +50,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import open3d as o3d
 
-from common.geometry import as_points, invert_T, make_T, rotation_angle, transform_points
+from common.geometry import (
+    as_points,
+    centroid,
+    invert_T,
+    make_T,
+    max_extent,
+    rotation_angle,
+    transform_points,
+)
 from common.params import RegistrationParams
 from services.fusion.degeneracy import (
     MIN_POINTS,
@@ -145,6 +153,15 @@ class RegistrationResult:
 def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None) -> np.ndarray:
     """Unit surface normals from local plane fits (open3d).
 
+    Each normal is the least-variance direction of the point's ``max_nn`` nearest neighbours
+    within ``radius_m`` (open3d's hybrid search). The tensor implementation
+    (``open3d.t.geometry.PointCloud.estimate_normals``) is used: on the bunny scans it returns
+    the legacy ``open3d.geometry.PointCloud.estimate_normals``'s normals (median difference
+    0 deg) in two thirds of the time (``docs/registration.md``, "Normals"). A k-nearest search
+    without the radius (small_gicp, faster still) was measured and rejected: its normals
+    differ at silhouettes and depth jumps, and the strict acceptance then took 9 wrong bunny
+    registrations instead of 1.
+
     Parameters
     ----------
     points : (n, 3) float64
@@ -163,10 +180,9 @@ def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None) ->
     P = as_points(points)
     if P.shape[0] == 0:
         return np.zeros((0, 3))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m),
-                                                              max_nn=int(max_nn)))
-    N = np.asarray(pcd.normals).copy()
+    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(P))
+    cloud.estimate_normals(max_nn=int(max_nn), radius=float(radius_m))
+    N = cloud.point.normals.numpy().astype(np.float64, copy=True)
     if towards is not None:
         N[N @ np.asarray(towards, dtype=np.float64) < 0] *= -1.0
     return N
@@ -391,10 +407,10 @@ def _set_up(points_world_nominal, model_points, model_normals, params: Registrat
                              f"vector, got {view_direction!r}")
     tol = params.tolerance(spacing_m)
     n = P.shape[0]
-    spread = float(np.ptp(P, axis=0).max()) if n else 0.0
-    if n < MIN_POINTS or spread <= tol:
+    extent = max_extent(P)
+    if n < MIN_POINTS or extent <= tol:
         raise _Rejected("insufficient-data",
-                        f"scan has {n} point(s) spanning {spread * 1e3:.3g} mm; expected at "
+                        f"scan has {n} point(s) spanning {extent * 1e3:.3g} mm; expected at "
                         f"least {MIN_POINTS} spanning more than the {tol * 1e3:.3g} mm "
                         f"tolerance", n, tol)
     if normals is None:
@@ -410,7 +426,7 @@ def _set_up(points_world_nominal, model_points, model_normals, params: Registrat
                             f"surface", n, tol)
         Q, normals = Q[index], normals[index]
 
-    lever = float(np.sqrt(np.mean(np.sum(P * P, axis=1))))
+    lever = float(np.sqrt(np.einsum("ij,ij->", P, P) / n))
     stages = params.schedule(tol, np.sqrt(3.0) * (pose_sigma_m + pose_sigma_rad * lever))
     # Scans are stored in raster order, so a stride thins them evenly.
     sp, sq = (max(1, -(-len(X) // params.coarse_points)) for X in (P, Q))
@@ -418,7 +434,7 @@ def _set_up(points_world_nominal, model_points, model_normals, params: Registrat
     coarse = full if sp == sq == 1 else (_cloud(P[::sp]), _cloud(Q[::sq], normals[::sq]))
     return _Problem(P=P, Q=Q, normals=normals, index=index, scan_normals=Ns, params=params,
                     tol=tol, stages=stages, need=max(n / params.min_overlap_divisor, MIN_POINTS),
-                    centroid=P.mean(axis=0), pose_sigma_m=float(pose_sigma_m),
+                    centroid=centroid(P), pose_sigma_m=float(pose_sigma_m),
                     pose_sigma_rad=float(pose_sigma_rad), strides=(sp, sq), coarse=coarse,
                     full=full)
 
