@@ -8,9 +8,12 @@ import pytest
 from common.geometry import (
     as_points,
     azel_from_direction,
+    centroid,
+    cross_rows,
     direction_from_azel,
     invert_T,
     make_T,
+    max_extent,
     perturb_pose,
     rotation_angle,
     sensor_pose_from_direction,
@@ -67,6 +70,23 @@ def test_as_points_errors():
         as_points([[0, 0, np.nan], [0, 0, 0]])
     with pytest.raises(ValueError, match="at least one point"):
         as_points(np.zeros((0, 3)), allow_empty=False)
+
+
+def test_as_points_names_the_first_bad_row():
+    P = np.zeros((5, 3))
+    P[3, 1], P[4, 0] = np.inf, np.nan
+    with pytest.raises(ValueError, match=r"2 row\(s\) with NaN or Inf \(first at row 3\)"):
+        as_points(P)
+
+
+def test_fast_row_helpers_equal_numpy():
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(1001, 3)), rng.normal(size=(1001, 3))
+    assert np.array_equal(cross_rows(a, b), np.cross(a, b))
+    assert np.allclose(centroid(a), a.mean(axis=0), rtol=0, atol=1e-15)
+    assert max_extent(a) == float(np.ptp(a, axis=0).max())
+    assert max_extent(np.zeros((0, 3))) == 0.0
+    assert np.array_equal(centroid(np.zeros((0, 3))), np.zeros(3))
 
 
 def test_report17_numbering_matches_table_a1():

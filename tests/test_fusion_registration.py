@@ -214,6 +214,26 @@ def test_a_weak_direction_cannot_overrule_the_kinematic_bound():
     assert kept.correction_m < 0.5e-3  # the nominal pose kept along the weak direction
 
 
+def test_normals_are_the_legacy_hybrid_search_normals():
+    """The tensor normal estimation used here returns what open3d's legacy one did (same
+    hybrid neighbourhoods): on a noisy bumpy surface and on a box's edges and corners."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(1)
+    surface = _surface(0.02) + rng.normal(0.0, 1e-4, (1681, 3))
+    box, d = _box_view(30.0, 40.0)
+    for P, towards in ((surface, UP), (box, d)):
+        radius = 3 * SPACING
+        legacy = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+        legacy.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius, 30))
+        reference = np.asarray(legacy.normals)
+        N = estimate_normals(P, radius, 30, towards=towards)
+        np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-9)
+        assert (N @ towards >= 0).all()
+        cos = np.abs(np.sum(N * reference, axis=1))
+        assert np.degrees(np.arccos(np.clip(cos.min(), 0.0, 1.0))) < 1e-3
+
+
 def test_pose_errors_hand_values():
     ring = np.array([[0.1, 0.0, 0.0], [0.0, 0.1, 0.0], [-0.1, 0.0, 0.0], [0.0, -0.1, 0.0]])
     T = make_T(None, [0.3, 0.2, 0.1])
