@@ -219,6 +219,7 @@ class Collector:
     def __init__(self, session, key_expr: str):
         self.samples: list[tuple[str, bytes]] = []
         self._decoded: list[ErrorReport] = []
+        self._seen = 0  # samples already decoded
         self._lock = threading.Lock()
         self._sub = session.declare_subscriber(key_expr, self._on)
 
@@ -229,8 +230,10 @@ class Collector:
     def reports(self) -> list[ErrorReport]:
         """The samples that are ErrorReports (the test's own junk on an error key is not)."""
         with self._lock:
-            new = self.samples[self._seen:] if hasattr(self, "_seen") else self.samples
-            self._seen = len(self.samples)
+            # a copy: the callback appends while this decodes (iterating the live list here
+            # once decoded the samples that arrived meanwhile twice, extra "recorder" reports)
+            new = self.samples[self._seen:]
+            self._seen += len(new)
         for _, p in new:
             try:
                 self._decoded.append(decode(p, ErrorReport))
