@@ -92,25 +92,49 @@ def pid_running(pid: int) -> bool:
     return state not in ("Z", "X")
 
 
-class Proc:
-    """A child process whose stderr goes to a temporary file (read it on failure)."""
+#: ``stdout=CAPTURE``: the child's standard output into a temporary file, read with
+#: :meth:`Child.stdout` while it runs and after it ends.
+CAPTURE = object()
 
-    def __init__(self, args: list[str], stdout=subprocess.DEVNULL):
-        self.args = args
+
+class Child:
+    """A child process whose stderr and stdout (unless ``stdout`` says otherwise) go to
+    temporary files, readable while it runs and after it ends; ``with`` kills it if alive."""
+
+    def __init__(self, argv: list[str], *, stdout=CAPTURE, cwd=REPO,
+                 env: dict | None = None):
         self._err = tempfile.TemporaryFile()
-        self.popen = subprocess.Popen([sys.executable, "-m", ENTRY, *args], cwd=REPO,
-                                      env=child_env(), stdin=subprocess.DEVNULL, stdout=stdout,
+        self._out = tempfile.TemporaryFile() if stdout is CAPTURE else None
+        self.popen = subprocess.Popen(argv, cwd=cwd, env=env or child_env(),
+                                      stdin=subprocess.DEVNULL,
+                                      stdout=self._out if stdout is CAPTURE else stdout,
                                       stderr=self._err)
+
+    @classmethod
+    def nbv(cls, *args: str, **kw) -> Child:
+        """``python -m services.cli ARGS``."""
+        return cls([sys.executable, "-m", ENTRY, *args], **kw)
 
     @property
     def pid(self) -> int:
         return self.popen.pid
 
-    def stderr_text(self) -> str:
-        self._err.seek(0)
-        return self._err.read().decode("utf-8", errors="replace")
+    @staticmethod
+    def _read(f) -> str:
+        if f is None:
+            raise ValueError("the child's stdout was not captured (start it with stdout=CAPTURE)")
+        f.seek(0)
+        return f.read().decode("utf-8", errors="replace")
 
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 5.0) -> int:
+    def stdout(self) -> str:
+        return self._read(self._out)
+
+    def stderr_text(self) -> str:
+        return self._read(self._err)
+
+    stderr = stderr_text
+
+    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 10.0) -> int:
         """Signal, wait, SIGKILL if still alive; return the exit code."""
         if self.popen.poll() is None:
             self.popen.send_signal(sig)
@@ -124,8 +148,17 @@ class Proc:
         return self
 
     def __exit__(self, *exc):
-        self.stop(signal.SIGKILL if self.popen.poll() is None else signal.SIGTERM)
-        self._err.close()
+        if self.popen.poll() is None:
+            self.popen.kill()
+        self.popen.wait()  # the output files stay readable until the object goes
+
+
+class Proc(Child):
+    """``nbv ARGS`` as a child process (stderr in a temporary file, read it on failure)."""
+
+    def __init__(self, args: list[str], stdout=subprocess.DEVNULL):
+        self.args = args
+        super().__init__([sys.executable, "-m", ENTRY, *args], stdout=stdout)
 
 
 def start_router(endpoint: str) -> Proc:

@@ -15,10 +15,8 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
@@ -26,6 +24,7 @@ import pytest
 from helpers_zenoh import (
     ENTRY,
     REPO,
+    Child,
     child_env,
     client_config,
     free_port,
@@ -45,44 +44,7 @@ K = KeySpace()
 CONTROLLER = str(REPO / "examples" / "robot_controller.py")
 
 
-class Client:
-    """A child process with stdout and stderr in temporary files (read while it runs)."""
-
-    def __init__(self, argv: list[str], cwd=REPO, env: dict | None = None):
-        self.out, self.err = tempfile.TemporaryFile(), tempfile.TemporaryFile()
-        self.popen = subprocess.Popen(argv, cwd=cwd, env=env or child_env(),
-                                      stdin=subprocess.DEVNULL, stdout=self.out, stderr=self.err)
-
-    @classmethod
-    def nbv(cls, *args: str, **kw) -> Client:
-        return cls([sys.executable, "-m", ENTRY, *args], **kw)
-
-    def _read(self, f) -> str:
-        f.seek(0)
-        return f.read().decode("utf-8", errors="replace")
-
-    def stdout(self) -> str:
-        return self._read(self.out)
-
-    def stderr(self) -> str:
-        return self._read(self.err)
-
-    def stop(self, sig=signal.SIGTERM, timeout_s: float = 10.0) -> int:
-        if self.popen.poll() is None:
-            self.popen.send_signal(sig)
-        try:
-            return self.popen.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            self.popen.kill()
-            return self.popen.wait()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self.popen.poll() is None:
-            self.popen.kill()
-        self.popen.wait()  # the output files stay readable until the object goes
+Client = Child  # stdout and stderr captured, readable while it runs
 
 
 def grasp(q: float) -> Grasp:
