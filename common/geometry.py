@@ -129,6 +129,17 @@ def max_extent(points) -> float:
     return max(float(np.ptp(P[:, i])) for i in range(3)) if len(P) else 0.0
 
 
+def contact_axes(p1, p2, who: str) -> tuple[np.ndarray, np.ndarray]:
+    """Unit axes ``(p2 - p1) / |p2 - p1|`` and widths of ``(k, 3)`` contact pairs;
+    ``ValueError`` naming ``who`` if a pair coincides."""
+    axis = np.asarray(p2, dtype=np.float64) - np.asarray(p1, dtype=np.float64)
+    width = np.linalg.norm(axis, axis=1)
+    if (width <= 0).any():
+        raise ValueError(f"{who}: expected distinct contacts, got {int((width <= 0).sum())} "
+                         f"pair(s) with p1 == p2")
+    return axis / width[:, None], width
+
+
 def transform_points(T, points) -> np.ndarray:
     """Apply ``(4, 4)`` transform ``T`` to ``(n, 3)`` points."""
     P = np.asanyarray(points, dtype=np.float64)

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.geometry import contact_axes
 from common.params import (  # noqa: F401  (the gripper model lives in the one tree)
     GRIPPERS,
     ROBOTIQ_2F_140,
@@ -198,12 +199,7 @@ def grasp_frames(p1, p2, angles) -> np.ndarray:
     """
     p1 = np.atleast_2d(np.asarray(p1, dtype=np.float64))
     p2 = np.atleast_2d(np.asarray(p2, dtype=np.float64))
-    axis = p2 - p1
-    n = np.linalg.norm(axis, axis=1)
-    if (n <= 0).any():
-        raise ValueError(f"grasp_frames: expected distinct contacts, got {int((n <= 0).sum())} "
-                         f"pair(s) with p1 == p2")
-    x = axis / n[:, None]
+    x, _ = contact_axes(p1, p2, "grasp_frames")
     e0 = down_reference(x)
     e1 = np.cross(x, e0)
     phi = np.asarray(angles, dtype=np.float64)

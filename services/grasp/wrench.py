@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from common.geometry import contact_axes
+
 __all__ = ["gravity_resistance", "ferrari_canny_soft", "disc_torsion_lever", "Q_GRAVITY_CAP"]
 
 #: ``q_gravity`` is reported at most this (a grasp that holds any weight, e.g. resting on a pad).
@@ -137,12 +139,7 @@ def gravity_resistance(p1, p2, n1, n2, com, mu: float, torsion_lever_m,
     if gv.shape != (3,) or not np.linalg.norm(gv) > 0:
         raise ValueError(f"gravity: expected a non-zero (3,) vector, got {gravity!r}")
     gv = gv / np.linalg.norm(gv)
-    axis = p2 - p1
-    w = np.linalg.norm(axis, axis=1)
-    if (w <= 0).any():
-        raise ValueError(f"p1, p2: expected distinct contacts, got {int((w <= 0).sum())} "
-                         f"pair(s) with p1 == p2")
-    a = axis / w[:, None]
+    a, w = contact_axes(p1, p2, "p1, p2")
     g_a = a @ gv
     g_perp = gv[None, :] - g_a[:, None] * a
     r = com - 0.5 * (p1 + p2)
