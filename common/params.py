@@ -262,6 +262,16 @@ class RegistrationParams:
         smoothed across edges) are kept at the nominal pose; on the bunny, every wrong
         degenerate registration paired 4-16 % of the scan. 0 (the default) turns the rule off;
         :data:`STRICT_REGISTRATION` uses 0.2.
+    min_weakest_information : float
+        A registration that fixes all six directions is rejected as ``weak`` when its least
+        constrained direction carries less than this information per scan point (smallest
+        eigenvalue of the scaled point-to-plane information matrix x pairs / scan points):
+        a small overlap that fixes every direction only barely. Measured
+        (``docs/registration.md``, ``python -m services.bench.acceptance --builtin``): on the
+        bunny's 45 pairs the accepted registrations below 5e-4 were chin + top3 (0.98-1.05 mm
+        off the pose file, the one wrong acceptance among them) and bun045 + ear_back; on
+        block + stone, 5e-4 turns away 12 of 39 wrong acceptances and 9 of 119 right ones.
+        0 (the default) turns the rule off; :data:`STRICT_REGISTRATION` uses 5e-4.
     resolve_seed : int
         Seed of the perturbed starts (the decision is repeatable).
     multiview_min_views : int
@@ -290,6 +300,7 @@ class RegistrationParams:
     agree_factor: float = 0.1
     free_eigen_ratio: float = 1e-3
     min_degenerate_fitness: float = 0.0
+    min_weakest_information: float = 0.0
     resolve_seed: int = 0
     multiview_min_views: int = 0
 
@@ -309,6 +320,11 @@ class RegistrationParams:
             raise ValueError(f"RegistrationParams.min_degenerate_fitness: expected a fraction "
                              f"in [0, 1] (0: the rule is off), got "
                              f"{self.min_degenerate_fitness!r}")
+        w = self.min_weakest_information
+        if not (isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
+                and w >= 0):
+            raise ValueError(f"RegistrationParams.min_weakest_information: expected a finite "
+                             f"number >= 0 (0: the rule is off), got {w!r}")
         if self.tolerance_m is not None and not (math.isfinite(self.tolerance_m)
                                                  and self.tolerance_m > 0):
             raise ValueError(f"RegistrationParams.tolerance_m: expected None or metres > 0, "
@@ -352,7 +368,8 @@ class RegistrationParams:
 #: views (nbv evaluate --strategy seed: 5.12 instead of 3.12). Not the default yet: opt in
 #: with ``nbv evaluate --registration strict`` (and ``nbv serve fusion --registration
 #: strict``).
-STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2)
+STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2,
+                                         min_weakest_information=5e-4)
 
 @dataclass(frozen=True)
 class PatchParams:

@@ -1,6 +1,7 @@
 """The acceptance evidence on real bunny scan pairs (issue 12): a weakly constrained small
 overlap is resolved when six-direction solves from several starts agree, rejected as
-``unresolved`` when they do not; multi-view refinement pulls a displaced view back."""
+``unresolved`` when they do not, and as ``weak`` when it fixes every direction only barely;
+multi-view refinement pulls a displaced view back."""
 
 from __future__ import annotations
 
@@ -47,6 +48,20 @@ def test_unresolved_weak_overlap_is_rejected(scans):
     report = _pair(scans, "chin", "ear_back", 3, STRICT_REGISTRATION)
     assert not report.accepted
     assert report.rule == "unresolved", report.reason
+
+
+def test_a_barely_fixed_small_overlap_is_weak(scans):
+    # chin + top3 share 7 % of the scan; every start converges 0.98-1.05 mm / 0.6-0.7 deg off
+    # the pose file, and seed 1 was the strict rule's one wrong acceptance (1.05 mm).
+    report = _pair(scans, "chin", "top3", 1, STRICT_REGISTRATION)
+    assert report.rule == "weak" and not report.accepted, report.reason
+    assert "per scan point" in report.reason and "5.00e-04" in report.reason
+    off = _pair(scans, "chin", "top3", 1, replace(STRICT_REGISTRATION,
+                                                  min_weakest_information=0.0))
+    assert off.accepted and off.pose_error_mm > 1.0, off.reason
+    # a small overlap that fixes its directions well is still accepted (0.72-0.78 mm off)
+    kept = _pair(scans, "bun315", "top2", 1, STRICT_REGISTRATION)
+    assert kept.accepted and kept.pose_error_mm < 1.0, kept.reason
 
 
 def test_free_space_flags_a_scan_pushed_in_front_of_the_model(scans):

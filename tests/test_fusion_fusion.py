@@ -197,7 +197,7 @@ def test_random_later_scans_never_crash(n_model, n_random, seed, extent):
     points = np.vstack([surface, clutter])
     new, report = fuse_scan(state, _replace(good, view_id=2, points=points), PARAMS)
     assert report.rule in ("accepted", "accepted-degenerate", "distinct", "ill-conditioned",
-                           "kinematic-bound", "unresolved", "insufficient-data")
+                           "kinematic-bound", "unresolved", "weak", "insufficient-data")
     if report.accepted:
         assert len(new) == len(state) + len(points) - report.correspondences
     else:

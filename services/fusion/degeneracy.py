@@ -75,9 +75,16 @@ class Conditioning:
     condition_number: float
     centre: np.ndarray  # (3,) centroid of the paired scan points
     radius: float
+    largest: float = 0.0  # the largest eigenvalue (per pair)
+    n_pairs: int = 0
 
     def constrained(self, min_ratio: float) -> np.ndarray:
         return self.rel >= min_ratio
+
+    def weakest_information(self, n_points: int) -> float:
+        """Information of the least constrained direction per scan point: the smallest
+        eigenvalue of ``J.T @ J`` over ``n_points`` (pairs x the per-pair eigenvalue)."""
+        return float(self.rel[0] * self.largest * self.n_pairs / max(n_points, 1))
 
 
 def conditioning(X, pairs, normals, tol) -> Conditioning:
@@ -91,7 +98,7 @@ def conditioning(X, pairs, normals, tol) -> Conditioning:
     w = np.clip(w, 0.0, None)
     rel = w / w[-1] if w[-1] > 0 else np.zeros(6)
     cond = float(w[-1] / w[0]) if w[0] > 0 else float("inf")
-    return Conditioning(rel, V, cond, c, radius)
+    return Conditioning(rel, V, cond, c, radius, float(w[-1]), len(pairs))
 
 
 def frozen_axes(frozen_basis) -> tuple[str, ...]:

@@ -79,7 +79,7 @@ __all__ = [
 ]
 
 RULES = ("accepted", "accepted-degenerate", "distinct", "ill-conditioned", "kinematic-bound",
-         "unresolved", "insufficient-data")
+         "unresolved", "weak", "insufficient-data")
 #: Pairs whose normals differ by more than 45 deg are not the same surface (cos 45 deg).
 _NORMALS_AGREE = np.sqrt(0.5)
 
@@ -624,6 +624,13 @@ def _decide(pb: _Problem, fit: _Fit, weak_note: str, t0: float) -> RegistrationR
             f"{pb.params.free_eigen_ratio:g}) by an overlap of under "
             f"{pb.params.min_degenerate_fitness:.0%} of the scan: neither fixed by the data "
             f"nor free to keep at the nominal pose{weak_note}"))
+    elif (not fit.free.shape[1] and (weakest := fit.cond.weakest_information(n))
+          < pb.params.min_weakest_information):
+        values.update(accepted=False, rule="weak", reason=(
+            f"{summary}; its least constrained direction carries {weakest:.2e} per scan "
+            f"point (smallest eigenvalue of the scaled information matrix x pairs / points), "
+            f"below {pb.params.min_weakest_information:.2e}: an overlap this small fixes the "
+            f"pose only barely{weak_note}"))
     elif fit.free.shape[1]:
         values.update(accepted=True, rule="accepted-degenerate", reason=(
             f"{summary}; {fit.free.shape[1]} direction(s) the overlap does not constrain "
