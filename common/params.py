@@ -362,10 +362,11 @@ class RegistrationParams:
 
 #: The acceptance test of issue 12 (docs/registration.md): degenerate scans are solved again
 #: in six directions from 3 perturbed starts (resolved when they agree), and weakly
-#: constrained small overlaps that do not agree are rejected as ``unresolved``. On the bunny's
-#: 225 registrations it accepts 1 wrong one instead of 18, and 181 right ones instead of 174;
-#: on the stone it rejects early views that today's rule keeps, so a search there needs more
-#: views (nbv evaluate --strategy seed: 5.12 instead of 3.12). Not the default yet: opt in
+#: constrained small overlaps that do not agree are rejected as ``unresolved``, and ones that
+#: fix every direction only barely as ``weak``. On the bunny's 225 registrations it accepts 0
+#: wrong ones instead of 18, and 176 right ones instead of 174; on the stone it rejects early
+#: views that today's rule keeps, so a search there needs more views (nbv evaluate --strategy
+#: seed --criterion report: 5.62 instead of 3.12). Not the default yet: opt in
 #: with ``nbv evaluate --registration strict`` (and ``nbv serve fusion --registration
 #: strict``).
 STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2,
