@@ -85,3 +85,13 @@ def test_bench_distributed_prints_both_figures():
         assert doc[key] > 0
     assert doc["ratio"] == pytest.approx(doc["distributed_s"] / doc["in_process_s"])
     assert doc["recorded_s"] >= doc["distributed_s"]
+    # CPU per run, every process of the run named: the stages' processes did the work
+    cpu = doc["cpu_ms"]
+    assert set(cpu["services"]) == {"router", "scanner", "fusion", "grasp", "planner",
+                                    "recorder"}
+    assert cpu["services"]["fusion"] > 1.0 and cpu["services"]["grasp"] > 1.0
+    assert cpu["in_process"] > 1.0
+    assert cpu["path"] == pytest.approx(sum(v for k, v in cpu["services"].items()
+                                            if k != "recorder"))
+    assert doc["cpu_ratio"] == pytest.approx(cpu["path"] / cpu["in_process"])
+    assert "CPU per run (ms, medians): in process" in table

@@ -60,6 +60,36 @@ def breakdown(events: list, t0: float, t1: float, run_id: str) -> dict:
     return out
 
 
+def cpu_s(pid: int) -> float | None:
+    """CPU seconds (user + system) the threads of process ``pid`` have run so far, from
+    ``/proc/<pid>/task/*/schedstat`` (nanoseconds; Linux only: ``None`` elsewhere or for a
+    process that is gone). A thread that exits in between is missed; the services' threads
+    live as long as their process."""
+    total, found = 0, False
+    try:
+        tasks = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return None
+    for tid in tasks:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                total += int(f.read().split()[0])
+            found = True
+        except (OSError, ValueError, IndexError):
+            continue
+    return total / 1e9 if found else None
+
+
+def _cpu_of(children) -> dict:
+    return {c.name: cpu_s(c.pid) for c in children}
+
+
+def _cpu_delta(before: dict, after: dict) -> dict:
+    """Milliseconds of CPU per child between two :func:`_cpu_of` readings."""
+    return {name: 1e3 * (after[name] - t0) for name, t0 in before.items()
+            if t0 is not None and after.get(name) is not None}
+
+
 def _local_breakdown(trace, capture_s: list, wall_s: float) -> dict:
     """The in-process run's account in :func:`breakdown`'s terms (ms)."""
     fusion = sum(t.get("fusion_ms", 0.0) for t in trace.timings_ms)
@@ -84,6 +114,11 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
     ``threads``: the services' ``supervisor.threads`` (``None``: the config's).
     ``trace``: also trace the services (:mod:`common.trace`) and return the median
     :func:`breakdown` of the distributed runs beside the in-process runs' (``breakdown``).
+    ``cpu_ms`` (Linux): CPU per run, medians -- ``in_process`` (this process, all threads),
+    ``services`` (each child during the run, the router included), ``path`` (their sum
+    without the recorder); ``cpu_ratio`` the median of the paired ratios. When the cores are
+    shared with other work, a run's wall time follows its CPU, so ``cpu_ratio`` is the
+    ratio's floor there (docs/deploy.md, "Transport cost").
     """
     import dataclasses
     import tempfile
@@ -120,7 +155,7 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
                 os.environ.pop(tracing.TRACE_ENV, None)
             else:
                 os.environ[tracing.TRACE_ENV] = saved
-    windows, local_parts = [], []
+    windows, local_parts, cpu_local, cpu_remote = [], [], [], []
     try:
         with open_session(make_config(mode="client", connect=[stack.endpoint]),
                           wait_connected_s=10.0) as session:
@@ -146,15 +181,18 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
             # Alternate the two so that a shared host's changing load hits both alike.
             for k in range(repeats + 1):
                 captures.clear()
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.process_time()
                 trace = run_search(scanner, row, make_strategy("seed", loop, seed), loop,
                                    perception, run_id=f"bench-local-{k}")
                 local.append(time.perf_counter() - t)
+                cpu_local.append(1e3 * (time.process_time() - c))
                 local_parts.append(_local_breakdown(trace, list(captures), local[-1]))
                 req = run_request_from_args(ns, make_run_id(f"bench{k}"))
+                c = _cpu_of(stack.children)
                 t = time.perf_counter()
                 result = request_run(session, stack.keys, req, 120.0, check=stack.check)
                 remote.append(time.perf_counter() - t)
+                cpu_remote.append(_cpu_delta(c, _cpu_of(stack.children)))
                 windows.append((t, t + remote[-1], req.run_id))
                 wait_recording_closed(session, stack.keys, req.run_id, 30.0)
                 recorded.append(time.perf_counter() - t)
@@ -178,6 +216,16 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
            "views": len(trace.result.views), **med, "ratio": ratio,
            "target_ratio": TARGET_RATIO, "cores": os.cpu_count(),
            "threads": config.supervisor.threads}
+    runs = cpu_remote[1:]
+    if runs and all(runs):
+        names = [n for n in runs[0] if all(n in r for r in runs)]
+        path = [n for n in names if n != "recorder"]
+        doc["cpu_ms"] = {
+            "in_process": float(np.median(cpu_local[1:])),
+            "services": {n: float(np.median([r[n] for r in runs])) for n in names},
+            "path": float(np.median([sum(r[n] for n in path) for r in runs]))}
+        doc["cpu_ratio"] = float(np.median([sum(r[n] for n in path) / loc for r, loc in
+                                            zip(runs, cpu_local[1:], strict=True)]))
     if parts:
         keys = list(parts[0])
         doc["breakdown"] = {
@@ -192,6 +240,13 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
           f"{doc['ratio']:.2f} (target <= {TARGET_RATIO:g}: "
           f"{'met' if doc['ratio'] <= TARGET_RATIO else 'NOT met'})", file=out)
     print(f"  + recording closed  {1e3 * med['recorded_s']:8.1f} ms", file=out)
+    if "cpu_ms" in doc:
+        cpu, svc = doc["cpu_ms"], doc["cpu_ms"]["services"]
+        parts_text = " + ".join(f"{n} {v:.1f}" for n, v in svc.items() if n != "recorder")
+        print(f"  CPU per run (ms, medians): in process {cpu['in_process']:.1f}; over the "
+              f"services {cpu['path']:.1f} = {parts_text} (ratio {doc['cpu_ratio']:.2f}; "
+              f"the recorder, off the path, {svc.get('recorder', 0.0):.1f} during the run)",
+              file=out)
     if parts:
         cols = ("total_ms", "capture_ms", "fusion_ms", "grasp_ms", "encode_ms", "decode_ms",
                 "other_ms")
