@@ -97,6 +97,8 @@ class ServiceContext:
     #: Counts of tracked inputs that were closed, by the name they are counted under.
     _retired: dict = field(default_factory=dict)
     _count_lock: threading.Lock = field(default_factory=threading.Lock)
+    #: Callables listing runs in progress (:meth:`add_runs`).
+    _run_sources: list = field(default_factory=list)
 
     @property
     def error_key(self) -> str:
@@ -171,17 +173,22 @@ class ServiceContext:
             self._subscriptions.append(sub)
         return sub
 
+    def add_runs(self, source: Callable[[], list]) -> None:
+        """Also report ``source()`` among the current runs (e.g. the planner's runs in
+        progress, whose inputs come through shared subscriptions)."""
+        self._run_sources.append(source)
+
     def current_runs(self) -> list[str]:
         """The runs this service works on (``nbv status``): those it holds per-run
-        subscriptions for (:meth:`track`), and those whose input arrived within
-        :data:`common.transport.CURRENT_RUN_S`."""
+        subscriptions for (:meth:`track`) or an :meth:`add_runs` source lists, and those
+        whose input arrived within :data:`common.transport.CURRENT_RUN_S`."""
         import time
 
         from common.transport import CURRENT_RUN_S
 
         with self._count_lock:
             subs = list(self._subscriptions)
-        runs = set()
+        runs = {r for source in self._run_sources for r in source()}
         now_s = time.monotonic()
         for sub in subs:
             if getattr(sub, "run_of", None):

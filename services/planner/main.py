@@ -100,13 +100,82 @@ class RunFailed(RuntimeError):
 class Shared:
     """What every run of one planner shares, set up once (:func:`setup`): the scanners'
     views (:class:`common.scanner_client.ViewsCache`), which services are alive
-    (:class:`common.transport.AliveWatch`: ``--require`` and the hints of a stage's timeout)
-    and one thread for every run's inputs (:class:`common.transport.Dispatcher`).
+    (:class:`common.transport.AliveWatch`: ``--require`` and the hints of a stage's timeout),
+    one thread for every run's inputs (:class:`common.transport.Dispatcher`) and the
+    subscriptions that feed every run's inbox (:class:`_Routes`).
     ``None`` in :func:`execute` and :class:`_Inbox`: ask and subscribe per run instead."""
 
     views: object
     watch: object
     dispatcher: object
+    routes: object = None
+
+
+class _Routes:
+    """The planner's inputs, subscribed once for all its runs: the registration reports,
+    patches and grasp sets of every run (one wildcard subscription each) and the pipeline's
+    error keys, handed to the :class:`_Inbox` of the run the key names.
+
+    Declaring a run's own six subscriptions at its start, and undeclaring them at its end,
+    took 1.5-18 ms of the run's start on a loaded host (docs/deploy.md, "Transport cost").
+    Samples of runs without an inbox here (another planner's, an ended one) are dropped by
+    their key before decoding and not counted, as a run's own subscriptions never received
+    them; error reports are taken while any run is in progress, and every inbox sees each
+    (it keeps those about its own step). A model strategy's fused clouds stay a per-run
+    subscription (:class:`_Inbox`): megabytes a seed run never needs.
+    """
+
+    def __init__(self, ctx: ServiceContext, dispatcher=None):
+        from common.codec import MESSAGE_TYPES
+
+        self.ctx = ctx
+        self._inboxes: dict[str, _Inbox] = {}
+        self._lock = threading.Lock()
+        k = ctx.keys
+        opts = {"dispatcher": dispatcher}
+        for port in DECLARATION.inputs:
+            t = MESSAGE_TYPES[port.message]
+            if t is FusedCloud:
+                continue
+            if t is ErrorReport:
+                ctx.subscribe(port.expr(k), self._on_error, t, key_filter=self._any, **opts)
+            else:
+                ctx.subscribe(getattr(k, port.key)(), self._router(t), t, with_key=True,
+                              key_filter=self._known, **opts)
+        ctx.add_runs(self.runs)  # nbv status: the runs in progress
+
+    def add(self, inbox: _Inbox) -> None:
+        with self._lock:
+            self._inboxes[inbox.run_id] = inbox
+
+    def remove(self, inbox: _Inbox) -> None:
+        with self._lock:
+            if self._inboxes.get(inbox.run_id) is inbox:
+                del self._inboxes[inbox.run_id]
+
+    def runs(self) -> list[str]:
+        with self._lock:
+            return sorted(self._inboxes)
+
+    def _known(self, key: str) -> bool:  # before decoding: the run id is the key's
+        return self.ctx.keys.run_of(key) in self._inboxes
+
+    def _any(self, key: str) -> bool:
+        return bool(self._inboxes)
+
+    def _router(self, msg_type: type):
+        def route(msg, key: str) -> None:
+            with self._lock:
+                inbox = self._inboxes.get(self.ctx.keys.run_of(key))
+            if inbox is not None:
+                inbox.queues[msg_type].put(msg)
+        return route
+
+    def _on_error(self, report: ErrorReport) -> None:
+        with self._lock:
+            inboxes = list(self._inboxes.values())
+        for inbox in inboxes:
+            inbox._on_error(report)
 
 
 class _Inbox:
@@ -130,13 +199,16 @@ class _Inbox:
         k = ctx.keys
         opts = {"error_key": ctx.error_key, "service": ctx.name,
                 "dispatcher": None if shared is None else shared.dispatcher}
+        self.routes = None if shared is None else shared.routes
         self._subs = []
+        self.step = None  # (view id asked for, number of views its fused cloud will hold)
         for port in DECLARATION.inputs:
             t = MESSAGE_TYPES[port.message]
             if t is ErrorReport:
-                self._subs.append(subscribe(ctx.session, port.expr(k), self._on_error, t,
-                                            **opts))
-                ctx.track(self._subs[-1])  # counted in the liveliness info (issue 13)
+                if self.routes is None:
+                    self._subs.append(subscribe(ctx.session, port.expr(k), self._on_error, t,
+                                                **opts))
+                    ctx.track(self._subs[-1])  # counted in the liveliness info (issue 13)
                 continue
             if t is FusedCloud and self.clouds is None:
                 continue
@@ -145,10 +217,13 @@ class _Inbox:
                 on = self._on_cloud
             else:
                 self.queues[t] = queue.Queue()
+                if self.routes is not None:
+                    continue  # fed by the planner's shared subscription
                 on = self.queues[t].put
             self._subs.append(subscribe(ctx.session, self.keys[t], on, t, **opts))
             ctx.track(self._subs[-1], getattr(k, port.key)())  # summed over runs
-        self.step = None  # (view id asked for, number of views its fused cloud will hold)
+        if self.routes is not None:
+            self.routes.add(self)  # before the run's first request: nothing of it is missed
 
     def _on_cloud(self, cloud: FusedCloud) -> None:
         self.clouds.put(tuple(int(v) for v in cloud.views), cloud)
@@ -245,6 +320,8 @@ class _Inbox:
                                 f"within {timeout_s:g} s{hint}")
 
     def close(self) -> None:
+        if self.routes is not None:
+            self.routes.remove(self)
         for sub in self._subs:
             sub.close()  # the worker finishes what was queued, then its counts are final
             self.ctx.untrack(sub)
@@ -592,9 +669,11 @@ def setup(ctx: ServiceContext):
     runs = _Runs(root, pool)
     from common.scanner_client import ViewsCache
     from common.transport import AliveWatch, Dispatcher
+    dispatcher = Dispatcher("planner run inputs")
+    ctx.on_close(dispatcher.close)  # closed after the subscriptions feeding it (in reverse)
     shared = Shared(ViewsCache(ctx.session, ctx.keys), AliveWatch(ctx.session, ctx.keys),
-                    Dispatcher("planner run inputs"))
-    for part in (shared.views, shared.watch, shared.dispatcher):
+                    dispatcher, _Routes(ctx, dispatcher))
+    for part in (shared.views, shared.watch):
         ctx.on_close(part.close)
     rescan = threading.Event()  # a planner left: its unfinished runs may be ours now
     pool.on_leave(lambda instance, held: rescan.set())
