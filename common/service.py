@@ -165,8 +165,8 @@ class ServiceContext:
 
     def track(self, sub, count_as: str | None = None):
         """Count ``sub`` (anything with ``key_expr`` and ``counts``) among the inputs, under
-        ``count_as`` (default its key expression): e.g. a planner's per-run subscriptions,
-        all counted under one wildcard key. Returns ``sub``."""
+        ``count_as`` (default its key expression): e.g. per-run subscriptions (a planner's
+        fused clouds), all counted under one wildcard key. Returns ``sub``."""
         sub.count_as = count_as or sub.key_expr  # read now: undeclared, it cannot be read
         sub.run_of = self.keys.run_of(sub.key_expr)  # a per-run subscription's run
         with self._count_lock:

@@ -318,10 +318,10 @@ class Dispatcher:
     """One thread that handles the samples of several subscriptions, in arrival order.
 
     :func:`subscribe` gives every subscription a thread of its own; starting one waits until
-    the new thread has run, 0.2-6 ms on a loaded host. A service that subscribes per piece of
-    work (the planner: a run's reports, patches and grasp sets) shares one dispatcher instead,
-    started once. Back-pressure as with a FIFO channel: when ``capacity`` samples wait, zenoh's
-    thread waits to hand over the next.
+    the new thread has run, 0.2-6 ms on a loaded host. Several subscriptions can share one
+    dispatcher instead, started once (the planner: its inputs for all its runs, and a model
+    strategy's per-run clouds). Back-pressure as with a FIFO channel: when ``capacity``
+    samples wait, zenoh's thread waits to hand over the next.
     """
 
     def __init__(self, name: str, capacity: int = 256):

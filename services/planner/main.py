@@ -179,11 +179,13 @@ class _Routes:
 
 
 class _Inbox:
-    """The run's subscriptions (the planner's declared inputs: the run's registration
-    reports, patches and grasp sets, and the pipeline's error keys), each feeding a queue the
-    run waits on with a deadline. With ``clouds`` (a model strategy) also the run's fused
-    clouds, kept by views in a :class:`BoundedCache` of :data:`CLOUDS_KEPT`; without, the
-    planner does not subscribe to them at all (a cloud is megabytes)."""
+    """The run's inputs (the planner's declared inputs: the run's registration reports,
+    patches and grasp sets, and the pipeline's error keys), each feeding a queue the run waits
+    on with a deadline: through the planner's :class:`_Routes` (``shared``), or through
+    subscriptions of its own (``shared=None``). With ``clouds`` (a model strategy) also the
+    run's fused clouds, a subscription of its own either way, kept by views in a
+    :class:`BoundedCache` of :data:`CLOUDS_KEPT`; without, the planner does not subscribe to
+    them at all (a cloud is megabytes)."""
 
     def __init__(self, ctx: ServiceContext, run_id: str, clouds: bool = False,
                  shared: Shared | None = None):

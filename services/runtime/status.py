@@ -4,8 +4,8 @@ parameters and current runs, and what the scanner holds.
 Each service's entry (``--json``: ``services[]``) is its liveliness info document
 (:class:`common.transport.AliveInfo`): ``service, instance, key, version, pid, host, started,
 inputs, restarts, params, runs``. ``params``: the flags it was started with (without the
-connection flags); ``runs``: the runs it works on (the planner's per-run subscriptions, or
-a run whose input arrived in the last 10 s). ``scanner`` (``--json``; in the text, the
+connection flags); ``runs``: the runs it works on (the planner's runs in progress, or a
+run whose input arrived in the last 10 s). ``scanner`` (``--json``; in the text, the
 scanner's ``holds`` below the table): ``{object, sphere, views}`` from the scanner's views
 queryable. The text output is the table, then a blank line and each service's runs and
 parameters.
