@@ -139,14 +139,35 @@ def _check_array(arr: np.ndarray, where: str, spec) -> np.ndarray:
     dtype, shape, finite, _ = spec
     if arr.dtype.str != dtype:  # array_field stores np.dtype(...).str
         raise DecodeError(f"{where}: expected dtype {np.dtype(dtype)}, got {arr.dtype}")
+    if arr.size > MAX_ARRAY_ELEMENTS:
+        raise DecodeError(f"{where}: expected at most {MAX_ARRAY_ELEMENTS} elements, "
+                          f"got {arr.size}")
+    return _check_values(arr, where, shape, finite)
+
+
+#: Arrays up to this many values are checked for finiteness value by value: a GraspSet holds
+#: ~100 arrays of 3-16 values, where numpy's cost per call is most of the check.
+_SMALL_ARRAY = 32
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    """``np.isfinite(arr).all()`` of a float array; small ones value by value in Python, 2-3x
+    faster (the block's GraspSet of 10 grasps: encode 0.51-0.53 -> 0.42 ms, decode
+    0.74-0.78 -> 0.61 ms with :func:`_check_values`; docs/deploy.md, "Transport cost").
+    For large arrays isfinite is as fast as anything tried (their sum: 1.1x its time)."""
+    if arr.size <= _SMALL_ARRAY:
+        return all(map(math.isfinite, arr.ravel().tolist()))
+    return bool(np.isfinite(arr).all())
+
+
+def _check_values(arr: np.ndarray, where: str, shape: tuple, finite: bool) -> np.ndarray:
+    """The shape and finiteness checks of :func:`_check_array`, for an array whose dtype and
+    size are known to fit (decoding checks both before it builds the array)."""
     if arr.ndim != len(shape) or any(s is not None and s != a
                                      for s, a in zip(shape, arr.shape, strict=True)):
         want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
         raise DecodeError(f"{where}: expected shape {want}, got {arr.shape}")
-    if arr.size > MAX_ARRAY_ELEMENTS:
-        raise DecodeError(f"{where}: expected at most {MAX_ARRAY_ELEMENTS} elements, "
-                          f"got {arr.size}")
-    if finite and arr.dtype.kind == "f" and not np.isfinite(arr).all():
+    if finite and arr.dtype.kind == "f" and not _all_finite(arr):
         bad = int((~np.isfinite(arr)).sum())
         raise DecodeError(f"{where}: expected finite values, got {bad} NaN/Inf value(s)")
     return arr
@@ -307,8 +328,11 @@ def encode(msg) -> bytes:
     return msgpack.packb(_to_wire(msg), use_bin_type=True)
 
 
+_ARRAY_KEYS = frozenset(("nd", "s", "b"))
+
+
 def _array_from_wire(obj, where: str, spec) -> np.ndarray:
-    if not isinstance(obj, dict) or set(obj) != {"nd", "s", "b"}:
+    if not isinstance(obj, dict) or obj.keys() != _ARRAY_KEYS:
         raise DecodeError(f"{where}: expected an array map {{nd, s, b}}, got {_describe(obj)}")
     dtype_s, shape, raw = obj["nd"], obj["s"], obj["b"]
     want_dtype, want_shape = spec[0], spec[1]
@@ -335,7 +359,7 @@ def _array_from_wire(obj, where: str, spec) -> np.ndarray:
         raise DecodeError(f"{where}: declared dtype {dtype} shape {tuple(shape)} needs "
                           f"{n * dtype.itemsize} bytes, got {len(raw)}")
     arr = np.frombuffer(raw, dtype=dtype).reshape(shape).copy()
-    return _check_array(arr, where, spec)
+    return _check_values(arr, where, want_shape, spec[2])  # dtype and size checked above
 
 
 def _from_wire(obj, expected: str | None = None, where: str = "message"):

@@ -66,6 +66,11 @@ class ScanCache:
 
         self.root, self.capacity = root, capacity
         self._scans = BoundedCache(capacity, "scan cache capacity")
+        #: Runs whose log this process started: ``run_id -> request ids it logged``. A request
+        #: id not among them cannot be in that log, which is then not read (reading it at
+        #: every capture decoded every earlier scan of the run: 0.2 ms at a run's second view,
+        #: 0.3 at its third, and growing; docs/deploy.md, "Transport cost").
+        self._own = BoundedCache(capacity, "scan cache capacity")
 
     def _log(self, run_id: str):
         from common.runlog import RunLog
@@ -79,7 +84,9 @@ class ScanCache:
         key = (req.run_id, req.request_id)
         scan = self._scans.get(key)
         log = self._log(req.run_id)
-        if scan is None and log is not None and log.exists():
+        own = self._own.get(req.run_id)
+        if scan is None and log is not None and (own is None or req.request_id in own) and \
+                log.exists():
             for rec in log.records():
                 if rec.kind == "scan" and rec.data.get("request_id") == req.request_id:
                     scan = rec.msgs["scan"]
@@ -96,8 +103,14 @@ class ScanCache:
         """Remember (and log, fsync'ed, before anyone sees it) a scan just captured."""
         log = self._log(req.run_id)
         if log is not None:
+            own = self._own.get(req.run_id)
+            if own is None and not log.exists():  # this process starts the run's log
+                own = set()
+                self._own.put(req.run_id, own)
             log.append("scan", {"request_id": req.request_id, "view_id": scan.view_id},
                        scan=scan)
+            if own is not None:
+                own.add(req.request_id)
         if req.request_id:
             self._scans.put((req.run_id, req.request_id), scan)
 
