@@ -2,9 +2,15 @@
 
 Usage (from the repository root, after ``bash scripts/setup.sh``)::
 
-    nice -n 10 .venv/bin/python scripts/nbv_suite.py --json FILE [--objects block stone ...]
-        [--conditions q09 mu1 geo] [--strategies oracle antipodal ig seed random]
-        [--random-seeds 3] [--from-json FILE]
+    nice -n 19 .venv/bin/python scripts/nbv_suite.py --json FILE [--objects block stone ...]
+        [--criterion executable|report] [--conditions x35 x80 ...]
+        [--strategies oracle antipodal ig seed random] [--random-seeds 3] [--from-json]
+
+Two suites, one per stop criterion (``--criterion``): ``executable`` (the loop's default
+since issue 10: an executable grasp whose ``q_gravity`` reaches the floor and that holds
+``LoopParams.weight_safety`` times the estimated weight; conditions ``EXECUTABLE_SUITE``,
+docs/results_suite.md) and ``report`` (the report's Q; conditions ``REPORT_SUITE``, as
+docs/results_suite_report.md was measured).
 
 Results are merged into ``--json FILE`` after every (condition, object, strategy), so an
 interrupted suite resumes where it stopped (entries already there are not rerun unless
@@ -13,8 +19,10 @@ mean views (a failed run counts as the whole budget, 12), mean travel (degrees o
 great-circle arc) and mean planning time per decision (ms; the oracle is a search, not a
 per-decision planner: its time is not a decision time and is left out).
 
-Conditions (``SUITE``) are those in which the oracle succeeds within its budget but two
-views rarely do; ``TUNING`` lists the only objects the new strategy was tuned on.
+Conditions are those in which the oracle succeeds within its budget but two views rarely
+do; an (object, condition) where the oracle itself does not always succeed is shown and
+dropped from the headline (its targets are not checked). ``TUNING`` lists the only objects
+the new strategy was tuned on.
 """
 
 from __future__ import annotations
@@ -33,7 +41,8 @@ from common.data import data_dir  # noqa: E402
 #: Objects the antipodal strategy's parameters were set on; all others are held out.
 TUNING = ("block", "stone", "YcbFoamBrick")
 
-SUITE = {
+#: The report's criterion (Q >= threshold): docs/results_suite_report.md.
+REPORT_SUITE = {
     "q09": dict(sphere="report17", threshold=0.9, mu=None, min_el=None, max_el=None,
                 text="17 cells, Q >= 0.9, mu 0.5, ICP with pose error 2 mm / 1 deg"),
     "mu1": dict(sphere="report17", threshold=0.9, mu=1.0, min_el=None, max_el=None,
@@ -47,6 +56,38 @@ SUITE = {
                  text="docs/results.md's `hard`: geodesic sphere, elevation 10-70 deg, "
                       "Q >= 0.9, mu 0.3, ICP with pose error"),
 }
+
+#: The executable criterion (the loop's default): docs/results_suite.md. ``q_gravity`` is the
+#: floor on the grasp's ``q_gravity`` (None: the criterion's calibrated 0.35); the weight rule
+#: (3 x the estimated weight at the design mu 0.5) always applies. Chosen by measurement
+#: (docs/results_suite_notes.md): the oracle succeeds from every initial view on every object
+#: but the bunny scans, and a second view chosen at random completes the grasp in 0-38 % of
+#: runs on the tuning objects.
+EXECUTABLE_SUITE = {
+    "x35": dict(sphere="report17", q_gravity=None, mu=None, min_el=None, max_el=None,
+                text="the loop's default: 17 cells, executable, q_gravity >= 0.35 at mu 0.5, "
+                     "3 x the estimated weight, ICP with pose error 2 mm / 1 deg"),
+    "x80": dict(sphere="report17", q_gravity=0.8, mu=None, min_el=None, max_el=None,
+                text="17 cells, executable, q_gravity >= 0.8 at mu 0.5, 3 x the estimated "
+                     "weight, ICP with pose error"),
+    "xmu3": dict(sphere="report17", q_gravity=None, mu=0.3, min_el=None, max_el=None,
+                 text="17 cells, executable, q_gravity >= 0.35 at mu 0.3, 3 x the estimated "
+                      "weight (at the design mu 0.5), ICP with pose error"),
+    "xgeo": dict(sphere="geodesic2", q_gravity=None, mu=None, min_el=10.0, max_el=70.0,
+                 oracle_budget=600,
+                 text="geodesic sphere, cells at elevation 10-70 deg (reachable), executable, "
+                      "q_gravity >= 0.35 at mu 0.5, 3 x the estimated weight, ICP with pose "
+                      "error"),
+}
+
+SUITES = {"executable": EXECUTABLE_SUITE, "report": REPORT_SUITE}
+#: Every condition by name (the names of the two suites differ).
+SUITE = {**REPORT_SUITE, **EXECUTABLE_SUITE}
+
+
+def criterion_of(cname: str) -> str:
+    return "report" if cname in REPORT_SUITE else "executable"
+
 
 STRATEGIES = ("oracle", "antipodal", "ig", "seed", "random")
 
@@ -80,9 +121,8 @@ def params(cond: dict, criterion: str = "report"):
     ch = {}
     if cond["mu"] is not None:
         ch["mu"] = cond["mu"]
-    # docs/results_suite.md was measured with the report's criterion (Q); --criterion
-    # executable measures the loop's default (an executable grasp by q_gravity; the
-    # condition's threshold then applies to q_gravity unless it is None).
+    # report: Q >= the condition's threshold; executable: q_gravity >= its floor (None: the
+    # criterion's default) and the weight rule.
     threshold = cond["threshold"] if criterion == "report" else cond.get("q_gravity")
     return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=12),
             PerceptionParams(grasps=dataclasses.replace(GraspParams(), **ch),
@@ -123,11 +163,12 @@ HEADER = ("| condition | object | strategy | runs | success | within 2 | within 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", required=True, metavar="FILE")
-    ap.add_argument("--criterion", choices=("report", "executable"), default="report",
-                    help="what ends a run (report: the report's Q, as docs/results_suite.md "
-                         "was measured; executable: the loop's default)")
+    ap.add_argument("--criterion", choices=tuple(SUITES), default="executable",
+                    help="the suite: what ends a run (executable: the loop's default, "
+                         "docs/results_suite.md; report: the report's Q, "
+                         "docs/results_suite_report.md)")
     ap.add_argument("--objects", nargs="*")
-    ap.add_argument("--conditions", nargs="*", default=list(SUITE))
+    ap.add_argument("--conditions", nargs="*", help="default: every condition of the suite")
     ap.add_argument("--strategies", nargs="*", default=list(STRATEGIES))
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--rerun", action="store_true", help="rerun entries already in FILE")
@@ -137,6 +178,13 @@ def main() -> int:
     ap.add_argument("--markdown", metavar="FILE.md", help="write the tables and target checks")
     ap.add_argument("--plot", metavar="FILE.png", help="mean views per strategy and object")
     a = ap.parse_args()
+    suite = SUITES[a.criterion]
+    if a.conditions is None:
+        a.conditions = list(suite)
+    bad = [c for c in a.conditions if c not in suite]
+    if bad:
+        ap.error(f"--conditions: expected conditions of the {a.criterion} suite "
+                 f"({', '.join(suite)}), got {', '.join(bad)}")
     path = Path(a.json)
     results = json.loads(path.read_text()) if path.exists() else {}
     for other in a.merge:
@@ -163,6 +211,7 @@ def main() -> int:
                     path.write_text(json.dumps(results, indent=1))
                     print(line(cname, oname, strategy, doc["summary"])
                           + f" ({doc['elapsed_s']} s)", flush=True)
+    results = {c: per_o for c, per_o in results.items() if c in suite}
     print(HEADER)
     for cname, per_o in results.items():
         for oname, per_s in per_o.items():
@@ -170,14 +219,27 @@ def main() -> int:
                 if strategy in per_s:
                     print(line(cname, oname, strategy, per_s[strategy]["summary"]))
     if a.markdown:
-        Path(a.markdown).write_text("\n".join(markdown(results)) + "\n")
+        Path(a.markdown).write_text("\n".join(markdown(results, a.criterion)) + "\n")
     if a.plot:
         plot(results, a.plot)
     return 0
 
 
-def targets(per_s: dict) -> list[str]:
-    """The issue's Done-when checks for the new strategy on one object and condition."""
+def dropped(per_s: dict) -> str | None:
+    """Why an (object, condition) is not in the headline: the oracle itself does not succeed
+    from every initial view (no strategy can be judged against it there); else None."""
+    if "oracle" not in per_s:
+        return None
+    s = per_s["oracle"]["summary"]
+    if s["success_rate"] < 1.0 - 1e-9:
+        return (f"dropped from the headline: the oracle succeeds in "
+                f"{round(s['success_rate'] * s['runs'])} of {s['runs']} runs")
+    return None
+
+
+def checks(per_s: dict) -> list[tuple[str, bool, str]]:
+    """The issue's Done-when checks for the new strategy on one object and condition:
+    ``(target, met, figures)``."""
     mv = {s: per_s[s]["summary"]["mean_views"] for s in STRATEGIES if s in per_s}
     if "antipodal" not in mv:
         return []
@@ -194,10 +256,78 @@ def targets(per_s: dict) -> list[str]:
                     f"{new:.2f} vs 0.7 x {mv['random']:.2f} = {0.7 * mv['random']:.2f}"))
     w3 = per_s["antipodal"]["summary"]["within_3"]
     out.append((">= 95% within 3", w3 >= 0.95 - 1e-9, f"{w3:.0%}"))
-    return [f"{name}: {'met' if ok else 'MISSED'} ({fig})" for name, ok, fig in out]
+    return out
 
 
-INTRO = """## Next-view strategies where views matter (issue 11)
+def targets(per_s: dict) -> list[str]:
+    """:func:`checks` as text."""
+    return [f"{name}: {'met' if ok else 'MISSED'} ({fig})" for name, ok, fig in checks(per_s)]
+
+
+def tally(results: dict) -> list[str]:
+    """How many headline (object, condition) cells meet each target."""
+    n, met, cells = 0, {}, []
+    for cname, per_o in results.items():
+        for oname, per_s in per_o.items():
+            c = checks(per_s)
+            if not c or dropped(per_s):
+                continue
+            n += 1
+            for name, ok, _ in c:
+                met[name] = met.get(name, 0) + ok
+            if all(ok for _, ok, _ in c):
+                cells.append(f"{cname}/{oname}")
+    if not n:
+        return []
+    out = [f"Headline: {n} (object, condition) cells; each target met in:", ""]
+    out += [f"- {name}: {k} of {n}" for name, k in met.items()]
+    out += [f"- every target: {len(cells)} of {n}" + (f" ({', '.join(cells)})" if cells else ""),
+            ""]
+    return out
+
+
+_CRITERION_TEXT = {
+    "executable": """The loop ends on the **executable criterion** (the loop's default since issue
+10, `services/planner/planner.py` `meets_criterion`, docs/physics.md): a grasp the default gripper
+can execute (approach, open and closed pose clear of the table, the cloud and unknown space)
+whose `q_gravity` reaches the condition's floor and that holds 3 times the object's estimated
+weight (`q_gravity` at the design mu 0.5 >= 3 W_est / G). Every strategy, the oracle included,
+is judged by it. (The report-criterion suite: docs/results_suite_report.md.)""",
+    "report": """The loop ends on the **report's criterion** (Q >= the condition's threshold), which
+is no longer the loop's default (the executable suite: docs/results_suite.md).""",
+}
+
+_COMMANDS = {
+    "executable": """Produced by (raw figures: `/work/coord/issue11_exec_results.json`, outside the
+repository; the entries are merged into the file as they finish, so it was filled by several
+invocations of the first line, one per group of strategies):
+
+```
+S="nice -n 19 .venv/bin/python scripts/nbv_suite.py"
+$S --json /work/coord/issue11_exec_results.json [--strategies ...]
+$S --json /work/coord/issue11_exec_results.json --from-json \\
+   --markdown docs/results_suite.md --plot docs/img/views_suite.png
+```""",
+    "report": """Produced by (raw figures: `/work/coord/issue11_results.json`, outside the
+repository):
+
+```
+S="nice -n 10 .venv/bin/python scripts/nbv_suite.py --criterion report"
+$S --json RUNS.json --strategies antipodal ig seed random
+$S --json ORACLE.json --strategies oracle
+$S --json /work/coord/issue11_results.json --merge RUNS.json ORACLE.json --from-json \\
+   --markdown docs/results_suite_report.md --plot docs/img/views_suite_report.png
+```""",
+}
+
+_PLOT = {"executable": "img/views_suite.png", "report": "img/views_suite_report.png"}
+_NOTES = {"executable": "results_suite_notes.md", "report": "results_suite_report_notes.md"}
+
+
+def intro(criterion: str) -> str:
+    title = ("Next-view strategies where views matter (issue 11)" if criterion == "executable"
+             else "Next-view strategies where views matter, the report's criterion (issue 11)")
+    return f"""## {title}
 
 Every strategy side by side: `oracle` (exhaustive, the fewest views possible), `antipodal`
 (new: antipodal coverage two views ahead, `services/planner/strategies.py`), `ig`
@@ -205,27 +335,23 @@ Every strategy side by side: `oracle` (exhaustive, the fewest views possible), `
 report's vote) and `random` (3 seeds). Success, within 2 / 3 views and mean views count a
 failed run as the whole budget (12); travel is the summed great-circle angle between
 consecutive scans; decision time is the planner's time per decision (strategy `observe` +
-`choose`), measured during the runs on the shared 2-core machine (load average 6-9 while
-they ran), so it is wall clock including waits for a core. `antipodal`'s parameters were set
-on the block, the stone and the foam brick only; every other object is held out. No object
-is special-cased anywhere.
+`choose`), measured during the runs on the shared 2-core machine (other agents' work running
+beside them), so it is wall clock including waits for a core. `antipodal`'s parameters were
+set on the block, the stone and the foam brick only; every other object is held out. No object
+is special-cased anywhere. An (object, condition) where the oracle does not succeed from every
+initial view is shown but dropped from the headline (its targets are not checked).
 
-Produced by (raw figures: `/work/coord/issue11_results.json`, outside the repository):
+{_CRITERION_TEXT[criterion]}
 
-```
-S="nice -n 10 .venv/bin/python scripts/nbv_suite.py"
-$S --json RUNS.json --strategies antipodal ig seed random
-$S --json ORACLE.json --strategies oracle
-$S --json /work/coord/issue11_results.json --merge RUNS.json ORACLE.json --from-json \\
-   --markdown docs/results_suite.md --plot docs/img/views_suite.png
-```
+{_COMMANDS[criterion]}
 
-![mean views per strategy and object](img/views_suite.png)
+![mean views per strategy and object]({_PLOT[criterion]})
 """
 
 
-def markdown(results: dict) -> list[str]:
-    lines = [INTRO]
+def markdown(results: dict, criterion: str = "executable") -> list[str]:
+    lines = [intro(criterion)]
+    lines += tally(results)
     for cname, per_o in results.items():
         lines += [f"### Condition `{cname}`: {SUITE[cname]['text']}", "", HEADER]
         for oname, per_s in per_o.items():
@@ -234,16 +360,17 @@ def markdown(results: dict) -> list[str]:
                     lines.append(line(cname, oname, strategy, per_s[strategy]["summary"]))
         lines += ["", "Targets for `antipodal` (the issue's Done-when):", ""]
         for oname, per_s in per_o.items():
+            why = dropped(per_s)
             t = targets(per_s)
-            if t:
+            if why and t:
+                lines.append(f"- {oname}: {why}; not checked")
+            elif t:
                 lines.append(f"- {oname}: " + "; ".join(t))
         lines.append("")
-    lines.append(DISCUSSION)
+    notes = ROOT / "docs" / _NOTES[criterion]
+    if notes.exists():
+        lines.append(notes.read_text())
     return lines
-
-
-DISCUSSION = (ROOT / "docs" / "results_suite_notes.md").read_text() \
-    if (ROOT / "docs" / "results_suite_notes.md").exists() else ""
 
 
 def plot(results: dict, path: str) -> None:
