@@ -227,8 +227,12 @@ def main() -> int:
 
 def dropped(per_s: dict) -> str | None:
     """Why an (object, condition) is not in the headline: the oracle itself does not succeed
-    from every initial view (no strategy can be judged against it there); else None."""
+    from every initial view (no strategy can be judged against it there), or, where the
+    oracle was not run, no strategy succeeds at all; else None."""
     if "oracle" not in per_s:
+        if per_s and all(e["summary"]["success_rate"] == 0 for e in per_s.values()):
+            return ("dropped from the headline: no strategy succeeds in any run (the oracle "
+                    "was not run)")
         return None
     s = per_s["oracle"]["summary"]
     if s["success_rate"] < 1.0 - 1e-9:

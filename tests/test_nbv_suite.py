@@ -1,0 +1,66 @@
+"""scripts/nbv_suite.py: the two suites' conditions, what is dropped from the headline, and
+the Done-when checks (pure functions over run summaries; no run is made)."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def suite():
+    spec = importlib.util.spec_from_file_location("nbv_suite", ROOT / "scripts" / "nbv_suite.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _entry(mean_views, success=1.0, within_3=1.0, runs=8):
+    return {"summary": {"mean_views": mean_views, "success_rate": success, "within_3": within_3,
+                        "runs": runs}}
+
+
+def test_each_condition_is_measured_with_its_suites_criterion(suite):
+    assert set(suite.SUITES) == {"executable", "report"}
+    assert not set(suite.EXECUTABLE_SUITE) & set(suite.REPORT_SUITE)
+    loop, perc = suite.params(suite.SUITE["x80"], "executable")
+    assert (loop.criterion, loop.measure, loop.threshold) == ("executable", "q_gravity", 0.8)
+    assert loop.weight_rule and perc.executable_search and perc.grasps.mu == 0.5
+    loop, perc = suite.params(suite.SUITE["x35"], "executable")
+    assert loop.threshold == 0.35   # the criterion's calibrated default
+    loop, perc = suite.params(suite.SUITE["xmu3"], "executable")
+    assert perc.grasps.mu == 0.3
+    loop, perc = suite.params(suite.SUITE["q09"], "report")
+    assert (loop.criterion, loop.threshold, perc.executable_search) == ("report", 0.9, False)
+    assert [suite.criterion_of(c) for c in ("x35", "xgeo", "q09", "hard")] == [
+        "executable", "executable", "report", "report"]
+
+
+def test_a_cell_where_the_oracle_fails_is_dropped_and_not_counted(suite):
+    ok = {"oracle": _entry(2.0), "antipodal": _entry(2.0), "seed": _entry(2.0),
+          "ig": _entry(2.5), "random": _entry(3.0)}
+    bad = dict(ok, oracle=_entry(3.25, success=0.875))
+    assert suite.dropped(ok) is None
+    assert "7 of 8" in suite.dropped(bad)
+    none = {s: _entry(12.0, success=0.0, within_3=0.0) for s in ("antipodal", "seed")}
+    assert "no strategy succeeds" in suite.dropped(none)
+    assert suite.dropped(dict(none, seed=_entry(5.0))) is None
+    text = "\n".join(suite.tally({"x35": {"block": ok, "stone": bad, "bunny": none}}))
+    assert "1 (object, condition) cells" in text and "every target: 1 of 1" in text
+
+
+def test_targets_are_the_issues_figures(suite):
+    per_s = {"oracle": _entry(2.0), "antipodal": _entry(2.30, within_3=0.9),
+             "seed": _entry(2.19), "ig": _entry(2.5), "random": _entry(3.2)}
+    got = {name: ok for name, ok, _ in suite.checks(per_s)}
+    assert got == {"within 0.25 of oracle": False,   # 0.30 above
+                   "<= seed + 0.1": False,           # 0.11 above
+                   "<= ig + 0.1": True,
+                   ">= 30% below random": False,     # 0.7 x 3.2 = 2.24
+                   ">= 95% within 3": False}
+    per_s["antipodal"] = _entry(2.24, within_3=0.95)
+    assert all(ok for _, ok, _ in suite.checks(per_s))
