@@ -248,9 +248,11 @@ def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) ->
         lines += ["", f"![views to grasp, {cname}](img/views_{cname}.png)", ""]
         lines += _ordering_notes(per_obj)
     lines += [DISCUSSION]
-    suite = ROOT / "docs" / "results_suite.md"  # scripts/nbv_suite.py --markdown (issue 11)
-    if suite.exists():
-        lines += [suite.read_text()]
+    # scripts/nbv_suite.py --markdown (issue 11): the executable suite, then the report's
+    for name in ("results_suite.md", "results_suite_report.md"):
+        suite = ROOT / "docs" / name
+        if suite.exists():
+            lines += [suite.read_text()]
     path.write_text("\n".join(lines) + "\n")
 
 
