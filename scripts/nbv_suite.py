@@ -269,12 +269,13 @@ def targets(per_s: dict) -> list[str]:
 
 
 def tally(results: dict) -> list[str]:
-    """How many headline (object, condition) cells meet each target."""
+    """How many headline (object, condition) cells meet each target (cells with every
+    strategy measured)."""
     n, met, cells = 0, {}, []
     for cname, per_o in results.items():
         for oname, per_s in per_o.items():
             c = checks(per_s)
-            if not c or dropped(per_s):
+            if not c or dropped(per_s) or any(s not in per_s for s in STRATEGIES):
                 continue
             n += 1
             for name, ok, _ in c:
@@ -303,14 +304,19 @@ is no longer the loop's default (the executable suite: docs/results_suite.md).""
 
 _COMMANDS = {
     "executable": """Produced by (raw figures: `/work/coord/issue11_exec_results.json`, outside the
-repository; the entries are merged into the file as they finish, so it was filled by several
-invocations of the first line, one per group of strategies):
+repository; the bunny scans only under `x35`, with 1 random seed, and without the oracle: one
+oracle node is an executable search on a fused cloud of up to 40k points, and the oracle had
+not finished the first of its 10 initial views after 7 minutes):
 
 ```
 S="nice -n 19 .venv/bin/python scripts/nbv_suite.py"
-$S --json /work/coord/issue11_exec_results.json [--strategies ...]
-$S --json /work/coord/issue11_exec_results.json --from-json \\
-   --markdown docs/results_suite.md --plot docs/img/views_suite.png
+H="block stone YcbFoamBrick YcbGelatinBox YcbPottedMeatCan YcbTomatoSoupCan"
+$S --json BASE.json --strategies oracle seed ig random --objects $H
+$S --json ANTI.json --strategies antipodal --objects $H
+$S --json BUNNY.json --conditions x35 --objects bunny-scans \\
+   --strategies antipodal seed ig random --random-seeds 1
+$S --json /work/coord/issue11_exec_results.json --merge BASE.json ANTI.json BUNNY.json \\
+   --from-json --markdown docs/results_suite.md --plot docs/img/views_suite.png
 ```""",
     "report": """Produced by (raw figures: `/work/coord/issue11_results.json`, outside the
 repository):

@@ -49,7 +49,9 @@ def test_a_cell_where_the_oracle_fails_is_dropped_and_not_counted(suite):
     none = {s: _entry(12.0, success=0.0, within_3=0.0) for s in ("antipodal", "seed")}
     assert "no strategy succeeds" in suite.dropped(none)
     assert suite.dropped(dict(none, seed=_entry(5.0))) is None
-    text = "\n".join(suite.tally({"x35": {"block": ok, "stone": bad, "bunny": none}}))
+    partial = {"antipodal": _entry(2.0), "random": _entry(3.0)}   # not every strategy run
+    text = "\n".join(suite.tally({"x35": {"block": ok, "stone": bad, "bunny": none,
+                                           "brick": partial}}))
     assert "1 (object, condition) cells" in text and "every target: 1 of 1" in text
 
 
