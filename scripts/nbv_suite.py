@@ -400,8 +400,9 @@ def plot(results: dict, path: str) -> None:
                  else np.nan for o in objs]
             ax.bar(x + (k - 2) * 0.16, v, width=0.16, label=s)
         ax.set_xticks(x)
-        ax.set_xticklabels([o if o in TUNING else o + "\n(held out)" for o in objs],
-                           fontsize=7)
+        ax.set_xticklabels([(o if o in TUNING else o + "\n(held out)")
+                            + ("\n(dropped)" if dropped(results[cname][o]) else "")
+                            for o in objs], fontsize=7)
         ax.set_ylabel("mean views")
         ax.set_ylim(0, 12.5)
         ax.set_title(f"{cname}: {SUITE[cname]['text']}", fontsize=8)
