@@ -40,6 +40,7 @@ foam brick only (docs/results.md).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -282,6 +283,13 @@ class AntipodalParams:
         ``score = (1 - l) P(one view) + l max_v2 P(this view, then v2)``.
     ig_weight : float
         Share of the normalised information gain added to the score.
+    executable_ig_weight : float
+        ``ig_weight`` under the executable criterion (:func:`make_model_strategy`): there the
+        space a view reveals is itself part of what ends the loop (the gripper's path must
+        have been seen free), so the gain counts for more. 0.3: set on the block, the stone
+        and the foam brick (docs/results_suite_notes.md: brick 2.50 -> 2.25 views on the
+        17-cell sphere, the stone 4.25 / 4.38 -> 4.12 at ``x80`` / ``xmu3``, no tuning cell
+        worse; 1.0 made the block worse, 2.12 -> 2.50).
     overlap_weight : float
         Share of the normalised predicted overlap (:meth:`AntipodalStrategy.overlap`).
     travel_weight : float
@@ -303,6 +311,7 @@ class AntipodalParams:
     shortlist: int = 24
     lookahead_weight: float = 0.5
     ig_weight: float = 0.1
+    executable_ig_weight: float = 0.3
     overlap_weight: float = 0.0
     travel_weight: float = 0.02
     rejected_near_deg: float = 25.0
@@ -555,5 +564,8 @@ def make_model_strategy(name: str, loop, seed: int = 0):
         # The predicted pairs are judged by the report's Q; under another criterion (e.g.
         # "executable", judged by q_gravity) the report's default Q threshold stands in.
         q = loop.threshold if loop.criterion == "report" else CRITERIA["report"][1]
-        return AntipodalStrategy(AntipodalParams(quality_threshold=q))
+        p = AntipodalParams(quality_threshold=q)
+        if loop.criterion == "executable":
+            p = dataclasses.replace(p, ig_weight=p.executable_ig_weight)
+        return AntipodalStrategy(p)
     raise ValueError(f"strategy: expected one of {MODEL_STRATEGIES}, got {name!r}")
