@@ -133,6 +133,17 @@ def test_travel_is_the_sum_of_great_circle_angles():
     assert travel_deg(views[:1]) == 0.0
 
 
+def test_antipodal_weighs_the_gain_more_under_the_executable_criterion():
+    from services.planner.strategies import AntipodalParams
+
+    d = AntipodalParams()
+    ex = make_strategy("antipodal", LoopParams(criterion="executable"))
+    rep = make_strategy("antipodal", LoopParams(criterion="report", quality_threshold=0.9))
+    assert ex.params.ig_weight == d.executable_ig_weight != d.ig_weight
+    assert rep.params.ig_weight == d.ig_weight
+    assert (rep.params.quality_threshold, ex.params.quality_threshold) == (0.9, 0.75)
+
+
 def test_make_strategy_names():
     for name in ("seed", "random", "ig", "antipodal"):
         assert make_strategy(name, LoopParams()) is not None
