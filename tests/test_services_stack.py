@@ -300,6 +300,23 @@ def test_every_strategy_over_the_services_equals_nbv_evaluate(stack, strategy):
             assert cloud.points.shape[0] == r.msgs["grasps"].n_points
 
 
+def test_antipodal_under_the_executable_criterion_over_the_services_equals_nbv_evaluate(stack):
+    # issue 11: antipodal's parameters follow the run's criterion (its gain weight under the
+    # executable one); the planner service builds the strategy from RunRequest's criterion
+    # as `nbv evaluate` does from its flags, so both take the same views to the same grasp.
+    # From azimuth 45 at q_gravity >= 1.0 the weight decides the run (in process: views
+    # 3, 8, 16, 2, 10, 5 with the executable weight 0.3; 3, 8, 16, 2, 10, 6, 13, 14 with 0.1).
+    result = request_run(stack["session"], K, RunRequest(
+        "stack-antipodal-exec", strategy="antipodal", initial_azimuth_deg=45.0, seed=SEED,
+        criterion="executable", quality_threshold=1.0), timeout_s=180)
+    assert result.success, result.reason
+    assert "q_gravity" in result.reason and len(result.views) >= 3
+    want = evaluate_record("antipodal", 45.0, "executable", 1.0)
+    print(f"\nantipodal, executable: views {[v['id'] for v in result.views]}; nbv evaluate "
+          f"views {[v['id'] for v in want['views']]}")
+    close_json(result_record(result), want)
+
+
 def test_a_demo_asking_for_another_object_is_refused_naming_both(stack):
     # issue 15, point 1: the running scanner holds the block; asking for the stone is an
     # error before any run starts, not a search on the block
