@@ -116,13 +116,6 @@ def cross_rows(a, b) -> np.ndarray:
     return out
 
 
-def centroid(points) -> np.ndarray:
-    """Mean of ``(n, 3)`` points (a matrix product: numpy's axis-0 mean of three columns is
-    ~15x slower)."""
-    P = np.asanyarray(points, dtype=np.float64)
-    return np.ones(len(P)) @ P / max(len(P), 1)
-
-
 def max_extent(points) -> float:
     """Largest extent of ``(n, 3)`` points along a world axis (0 for none)."""
     P = np.asanyarray(points, dtype=np.float64)

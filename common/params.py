@@ -238,6 +238,11 @@ class RegistrationParams:
         Normal-estimation neighbourhood radius as a multiple of the spacing.
     normal_max_nn : int
         Most neighbours per normal.
+    normals_method : str
+        ``"legacy"`` (default) or ``"tensor"``: open3d's legacy or tensor normal estimation
+        (:func:`services.fusion.registration.estimate_normals`; the same normals to 1e-10 in
+        two thirds of the time, opt-in until the figures measured with legacy are measured
+        again).
     resolve_starts : int
         When the overlap leaves directions free or weak, the scan is also registered in all
         six directions from the nominal pose and from this many starts perturbed by the
@@ -296,6 +301,7 @@ class RegistrationParams:
     min_constrained: int = 3
     normal_radius_factor: float = 3.0
     normal_max_nn: int = 30
+    normals_method: str = "legacy"
     resolve_starts: int = 0
     agree_factor: float = 0.1
     free_eigen_ratio: float = 1e-3
@@ -305,6 +311,9 @@ class RegistrationParams:
     multiview_min_views: int = 0
 
     def __post_init__(self):
+        if self.normals_method not in ("legacy", "tensor"):
+            raise ValueError(f"RegistrationParams.normals_method: expected 'legacy' or "
+                             f"'tensor', got {self.normals_method!r}")
         if self.method not in METHODS:
             raise ValueError(f"RegistrationParams.method: expected one of {METHODS}, "
                              f"got {self.method!r}")
@@ -674,6 +683,11 @@ class VisibilityParams:
         Table height (world z).
     max_voxels : int
         Grid size limit; a larger grid is coarsened (``voxel_m`` grows) to fit.
+    below_table_tolerance_rad : float
+        A view whose registered direction points at most this far below the table plane
+        still carves free space (a horizon view registered a fraction of a degree low is
+        still a horizon view). 0 (the default): only views with ``d_z >= 0`` carve.
+        Measured, not the default (docs/grasping.md, "Views at the horizon").
     """
 
     ray_radius_m: float = 1.0e-3
@@ -683,6 +697,7 @@ class VisibilityParams:
     max_shadow_m: float = 0.15
     table_z: float = 0.0
     max_voxels: int = 1_500_000
+    below_table_tolerance_rad: float = 0.0
 
     def __post_init__(self):
         for name in ("ray_radius_m", "cell_m", "voxel_m", "max_shadow_m"):
@@ -696,6 +711,10 @@ class VisibilityParams:
         if self.max_voxels < 1:
             raise ValueError(f"VisibilityParams.max_voxels: expected >= 1, got "
                              f"{self.max_voxels!r}")
+        t = self.below_table_tolerance_rad
+        if not (isinstance(t, (int, float)) and math.isfinite(t) and 0 <= t < math.pi / 2):
+            raise ValueError(f"VisibilityParams.below_table_tolerance_rad: expected an angle "
+                             f"in [0, pi/2) radians, got {t!r}")
 
 
 @dataclass(frozen=True)

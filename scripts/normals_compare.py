@@ -1,5 +1,8 @@
 """Normal estimation for registration: open3d legacy vs open3d tensor vs small_gicp (issue 12).
 
+``services.fusion.registration.estimate_normals`` does the first two (``method="legacy"``, the
+default, or ``"tensor"``, ``RegistrationParams.normals_method``).
+
 Times each on the bench's bunny clouds (``services.bench.fusion.bunny_case``: bun045 at about
 15k and 40k points), prints how far its normals are from the legacy hybrid search's (the
 project's reference: the ``max_nn`` nearest within ``normal_radius_factor`` spacings), and
@@ -28,19 +31,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from services.fusion.registration import estimate_normals as _PROJECT_NORMALS  # noqa: E402
 
 
-def legacy(points, radius_m, max_nn=30, towards=None):
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(float(radius_m), int(max_nn)))
-    return _orient(np.asarray(pcd.normals).copy(), towards)
+def legacy(points, radius_m, max_nn=30, towards=None, method=None):
+    return _PROJECT_NORMALS(points, radius_m, max_nn, towards, method="legacy")
 
 
-def tensor(points, radius_m, max_nn=30, towards=None):
-    return _PROJECT_NORMALS(points, radius_m, max_nn, towards)
+def tensor(points, radius_m, max_nn=30, towards=None, method=None):
+    return _PROJECT_NORMALS(points, radius_m, max_nn, towards, method="tensor")
 
 
-def small_gicp_knn(points, radius_m, max_nn=30, towards=None):
+def small_gicp_knn(points, radius_m, max_nn=30, towards=None, method=None):
     """k nearest neighbours without the radius (small_gicp has no radius search)."""
     import os
 
@@ -62,7 +61,7 @@ def _orient(N, towards):
 
 
 def candidates() -> dict:
-    found = {"open3d legacy": legacy, "open3d tensor (project)": tensor}
+    found = {"open3d legacy (default)": legacy, "open3d tensor (opt-in)": tensor}
     if importlib.util.find_spec("small_gicp") is not None:
         found["small_gicp kNN"] = small_gicp_knn
     else:

@@ -24,7 +24,13 @@ def test_registration_step_beside_the_open3d_baseline():
     # the true pose on the synthetic pair (no timing asserted: the benchmark prints it)
     from services.bench.fusion import bench_step_vs_open3d
 
-    (row,) = bench_step_vs_open3d(sizes=(15_000,), sources=("synthetic",), repeats=1)
+    rows = bench_step_vs_open3d(sizes=(15_000,), sources=("synthetic",), repeats=1)
+    assert [r["normals_method"] for r in rows] == ["legacy", "tensor"]
+    for row in rows:
+        _check_step_row(row)
+
+
+def _check_step_row(row):
     assert row["n_points"] > 14_000 and row["rule"] == "accepted"
     assert row["step_ms"] > 0 and row["open3d_ms"] > 0 and row["target_ms"] == 40.0
     assert row["step_error_mm"] < 0.05 and row["open3d_error_mm"] < 0.05

@@ -8,7 +8,6 @@ import pytest
 from common.geometry import (
     as_points,
     azel_from_direction,
-    centroid,
     cross_rows,
     direction_from_azel,
     invert_T,
@@ -83,10 +82,8 @@ def test_fast_row_helpers_equal_numpy():
     rng = np.random.default_rng(3)
     a, b = rng.normal(size=(1001, 3)), rng.normal(size=(1001, 3))
     assert np.array_equal(cross_rows(a, b), np.cross(a, b))
-    assert np.allclose(centroid(a), a.mean(axis=0), rtol=0, atol=1e-15)
     assert max_extent(a) == float(np.ptp(a, axis=0).max())
     assert max_extent(np.zeros((0, 3))) == 0.0
-    assert np.array_equal(centroid(np.zeros((0, 3))), np.zeros(3))
 
 
 def test_report17_numbering_matches_table_a1():

@@ -215,8 +215,8 @@ def test_a_weak_direction_cannot_overrule_the_kinematic_bound():
 
 
 def test_normals_are_the_legacy_hybrid_search_normals():
-    """The tensor normal estimation used here returns what open3d's legacy one did (same
-    hybrid neighbourhoods): on a noisy bumpy surface and on a box's edges and corners."""
+    """The opt-in tensor normal estimation returns what open3d's legacy one (the default)
+    does (same hybrid neighbourhoods): on a noisy bumpy surface and on a box's edges."""
     import open3d as o3d
 
     rng = np.random.default_rng(1)
@@ -227,11 +227,18 @@ def test_normals_are_the_legacy_hybrid_search_normals():
         legacy = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
         legacy.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius, 30))
         reference = np.asarray(legacy.normals)
-        N = estimate_normals(P, radius, 30, towards=towards)
+        N = estimate_normals(P, radius, 30, towards=towards, method="tensor")
         np.testing.assert_allclose(np.linalg.norm(N, axis=1), 1.0, atol=1e-9)
         assert (N @ towards >= 0).all()
         cos = np.abs(np.sum(N * reference, axis=1))
         assert np.degrees(np.arccos(np.clip(cos.min(), 0.0, 1.0))) < 1e-3
+
+
+def test_normals_method_is_checked():
+    with pytest.raises(ValueError, match="expected method in"):
+        estimate_normals(np.zeros((5, 3)), 1e-3, method="knn")
+    with pytest.raises(ValueError, match="normals_method"):
+        RegistrationParams(normals_method="knn")
 
 
 def test_pose_errors_hand_values():

@@ -455,3 +455,20 @@ def test_examination_is_capped_and_ranked(exact_block):
                              params=ExecutableParams(rank_by="quality", max_executable=5))
     assert (np.diff(ev.quality[by_q.rows]) <= 0).all()
     assert (np.diff(executable_grasps(ev, st.points, st.view_dirs).q_gravity) <= 0).all()
+
+
+def test_a_view_registered_just_below_the_table_carves_only_with_the_tolerance():
+    # A horizon view registered 0.3 deg low: d_z = -0.0052 (issue 11's notes).
+    rng = np.random.default_rng(0)
+    cloud = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (500, 3))
+    low = np.array([[math.cos(math.radians(-0.3)), 0.0, math.sin(math.radians(-0.3))]])
+    assert DepthMaps(cloud, low).directions.shape == (0, 3)  # the default: the table blocks it
+    maps = DepthMaps(cloud, low, VisibilityParams(below_table_tolerance_rad=math.radians(2)))
+    assert maps.directions.shape == (1, 3)
+    ahead = np.array([[0.05, 0.0, 0.02]])  # between the sensor and the cloud: seen free
+    assert maps.seen_free(ahead).all() and not DepthMaps(cloud, low).seen_free(ahead).any()
+    # a view 3 deg low stays blocked at 2 deg
+    lower = np.array([[math.cos(math.radians(-3)), 0.0, math.sin(math.radians(-3))]])
+    assert DepthMaps(cloud, lower, maps.params).directions.shape == (0, 3)
+    with pytest.raises(ValueError, match="below_table_tolerance_rad"):
+        VisibilityParams(below_table_tolerance_rad=-0.1)

@@ -204,18 +204,19 @@ def _case_registration(case: Case, repeats: int) -> dict:
 STEP_TARGETS_MS = {15_000: 40.0, 40_000: 100.0}
 
 
-def time_registration_step(case: Case, repeats: int = 5) -> dict:
+def time_registration_step(case: Case, repeats: int = 5, normals_method: str = "legacy"
+                           ) -> dict:
     """The whole registration step of one scan, as fusion runs it: the scan's normals, then
     :func:`~services.fusion.registration.register` with its checks (milliseconds)."""
     from common.params import RegistrationParams
     from services.fusion.registration import estimate_normals, register
 
-    p = RegistrationParams()
+    p = RegistrationParams(normals_method=normals_method)
     radius = p.normal_radius_factor * case.scan.spacing_m
     d = case.scan.view_direction
 
     def step():
-        normals = estimate_normals(case.scan_points, radius, towards=d)
+        normals = estimate_normals(case.scan_points, radius, towards=d, method=normals_method)
         return register(case.scan_points, case.state.points, case.state.normals, p,
                         POSE_SIGMA_M, POSE_SIGMA_RAD, case.scan.spacing_m, view_direction=d,
                         scan_normals=normals)
@@ -280,17 +281,22 @@ def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bu
                                       (data_dir() / "stanford-bunny-scans").is_dir()):
                 continue
             case = make_case(n, source)
-            ours, base = time_registration_step(case, repeats), time_open3d_baseline(case, repeats)
+            base = time_open3d_baseline(case, repeats)
             target = STEP_TARGETS_MS.get(n)
-            rows.append({"case": case.name, "n_points": len(case.scan_points),
-                         "step_ms": round(ours["ms_median"], 2),
-                         "open3d_ms": round(base["ms_median"], 2),
-                         "step_error_mm": round(ours["error_mm"], 4),
-                         "open3d_error_mm": round(base["error_mm"], 4),
-                         "step_error_deg": round(ours["error_deg"], 4),
-                         "open3d_error_deg": round(base["error_deg"], 4),
-                         "rule": ours["rule"], "target_ms": target,
-                         "meets_target": None if target is None else ours["ms_median"] <= target})
+            # the default (legacy normals), then the opt-in tensor normals
+            for method, suffix in (("legacy", ""), ("tensor", " tensor")):
+                ours = time_registration_step(case, repeats, method)
+                rows.append({"case": case.name + suffix, "n_points": len(case.scan_points),
+                             "normals_method": method,
+                             "step_ms": round(ours["ms_median"], 2),
+                             "open3d_ms": round(base["ms_median"], 2),
+                             "step_error_mm": round(ours["error_mm"], 4),
+                             "open3d_error_mm": round(base["error_mm"], 4),
+                             "step_error_deg": round(ours["error_deg"], 4),
+                             "open3d_error_deg": round(base["error_deg"], 4),
+                             "rule": ours["rule"], "target_ms": target,
+                             "meets_target": None if target is None
+                             else ours["ms_median"] <= target})
     return rows
 
 

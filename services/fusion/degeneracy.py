@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from common.geometry import centroid, cross_rows, make_T, transform_points
+from common.geometry import cross_rows, make_T, transform_points
 
 __all__ = ["AXES", "MIN_POINTS", "information_matrix"]
 
@@ -89,11 +89,10 @@ class Conditioning:
 
 def conditioning(X, pairs, normals, tol) -> Conditioning:
     overlap = X[pairs[:, 0]]
-    c = centroid(overlap)
+    c = overlap.mean(axis=0)
     # The lever is the whole scan's radius: a tilt the overlap hardly feels can still swing
     # the far side of the scan by millimetres.
-    D = X - c
-    radius = max(float(np.sqrt(np.einsum("ij,ij->", D, D) / max(len(X), 1))), tol)
+    radius = max(float(np.sqrt(np.mean(np.sum((X - c) ** 2, axis=1)))), tol)
     w, V = np.linalg.eigh(information_matrix(overlap, normals[pairs[:, 1]], c, radius))
     w = np.clip(w, 0.0, None)
     rel = w / w[-1] if w[-1] > 0 else np.zeros(6)

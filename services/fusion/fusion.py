@@ -150,7 +150,7 @@ def _first(scan: Scan, P, T, d, params: RegistrationParams, t0) -> tuple[FusionS
                          f"{len(P)} spanning {extent * 1e3:.3g} mm")
     X = transform_points(T, P)
     normals = estimate_normals(X, params.normal_radius_factor * scan.spacing_m,
-                               params.normal_max_nn, towards=d)
+                               params.normal_max_nn, towards=d, method=params.normals_method)
     T_truth = None
     if scan.T_world_sensor_true is not None:
         T_truth = np.asarray(scan.T_world_sensor_true, dtype=np.float64) @ invert_T(T)
@@ -209,7 +209,8 @@ def fuse_scan(state: FusionState | None, scan: Scan, params: RegistrationParams 
 
     X = transform_points(T, P)
     scan_normals = (estimate_normals(X, params.normal_radius_factor * scan.spacing_m,
-                                     params.normal_max_nn, towards=d)
+                                     params.normal_max_nn, towards=d,
+                                     method=params.normals_method)
                     if len(X) >= MIN_POINTS else None)
     result = register(X, state.points, state.normals, params, float(scan.pose_sigma_m),
                       float(scan.pose_sigma_rad), float(scan.spacing_m), view_direction=d,

@@ -52,7 +52,6 @@ import open3d as o3d
 
 from common.geometry import (
     as_points,
-    centroid,
     invert_T,
     make_T,
     max_extent,
@@ -150,17 +149,23 @@ class RegistrationResult:
     stages_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None) -> np.ndarray:
+#: Normal estimation methods (``RegistrationParams.normals_method``).
+NORMALS_METHODS = ("legacy", "tensor")
+
+
+def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None,
+                     method: str = "legacy") -> np.ndarray:
     """Unit surface normals from local plane fits (open3d).
 
     Each normal is the least-variance direction of the point's ``max_nn`` nearest neighbours
-    within ``radius_m`` (open3d's hybrid search). The tensor implementation
-    (``open3d.t.geometry.PointCloud.estimate_normals``) is used: on the bunny scans it returns
-    the legacy ``open3d.geometry.PointCloud.estimate_normals``'s normals (median difference
-    0 deg) in two thirds of the time (``docs/registration.md``, "Normals"). A k-nearest search
-    without the radius (small_gicp, faster still) was measured and rejected: its normals
-    differ at silhouettes and depth jumps, and the strict acceptance then took 9 wrong bunny
-    registrations instead of 1.
+    within ``radius_m`` (open3d's hybrid search). ``method``: ``"legacy"`` (the default,
+    ``open3d.geometry.PointCloud.estimate_normals``) or ``"tensor"``
+    (``open3d.t.geometry.PointCloud.estimate_normals``: the same neighbourhoods and normals to
+    1e-10, in two thirds of the time on the bunny scans, ``docs/registration.md``, "Normals";
+    opt-in because those last bits change borderline decisions downstream, so every figure
+    measured with ``legacy`` would need measuring again). A k-nearest search without the
+    radius (small_gicp) was measured and rejected: its normals differ at silhouettes and
+    depth jumps, and the strict acceptance then took 9 wrong bunny registrations instead of 1.
 
     Parameters
     ----------
@@ -172,17 +177,28 @@ def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None) ->
         Most neighbours per fit.
     towards : (3,) float64, optional
         Flip normals to a positive dot product with this direction (object -> sensor).
+    method : str
+        One of :data:`NORMALS_METHODS`.
 
     Returns
     -------
     (n, 3) float64
     """
+    if method not in NORMALS_METHODS:
+        raise ValueError(f"estimate_normals: expected method in {NORMALS_METHODS}, "
+                         f"got {method!r}")
     P = as_points(points)
     if P.shape[0] == 0:
         return np.zeros((0, 3))
-    cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(P))
-    cloud.estimate_normals(max_nn=int(max_nn), radius=float(radius_m))
-    N = cloud.point.normals.numpy().astype(np.float64, copy=True)
+    if method == "tensor":
+        cloud = o3d.t.geometry.PointCloud(o3d.core.Tensor(P))
+        cloud.estimate_normals(max_nn=int(max_nn), radius=float(radius_m))
+        N = cloud.point.normals.numpy().astype(np.float64, copy=True)
+    else:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
+        pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius_m),
+                                                                  max_nn=int(max_nn)))
+        N = np.asarray(pcd.normals).copy()
     if towards is not None:
         N[N @ np.asarray(towards, dtype=np.float64) < 0] *= -1.0
     return N
@@ -415,7 +431,7 @@ def _set_up(points_world_nominal, model_points, model_normals, params: Registrat
                         f"tolerance", n, tol)
     if normals is None:
         normals = estimate_normals(Q, params.normal_radius_factor * spacing_m,
-                                   params.normal_max_nn)
+                                   params.normal_max_nn, method=params.normals_method)
 
     index = np.arange(Q.shape[0])
     if view_direction is not None:
@@ -426,7 +442,7 @@ def _set_up(points_world_nominal, model_points, model_normals, params: Registrat
                             f"surface", n, tol)
         Q, normals = Q[index], normals[index]
 
-    lever = float(np.sqrt(np.einsum("ij,ij->", P, P) / n))
+    lever = float(np.sqrt(np.mean(np.sum(P * P, axis=1))))
     stages = params.schedule(tol, np.sqrt(3.0) * (pose_sigma_m + pose_sigma_rad * lever))
     # Scans are stored in raster order, so a stride thins them evenly.
     sp, sq = (max(1, -(-len(X) // params.coarse_points)) for X in (P, Q))
@@ -434,7 +450,7 @@ def _set_up(points_world_nominal, model_points, model_normals, params: Registrat
     coarse = full if sp == sq == 1 else (_cloud(P[::sp]), _cloud(Q[::sq], normals[::sq]))
     return _Problem(P=P, Q=Q, normals=normals, index=index, scan_normals=Ns, params=params,
                     tol=tol, stages=stages, need=max(n / params.min_overlap_divisor, MIN_POINTS),
-                    centroid=centroid(P), pose_sigma_m=float(pose_sigma_m),
+                    centroid=P.mean(axis=0), pose_sigma_m=float(pose_sigma_m),
                     pose_sigma_rad=float(pose_sigma_rad), strides=(sp, sq), coarse=coarse,
                     full=full)
 

@@ -15,7 +15,8 @@ behind such a hole counts as seen.
 
 Per view the cloud becomes a depth map (largest ``x . d`` per ``cell_m`` cell of the image
 plane, dilated by a disc of radius ``ray_radius_m``), so a query costs one lookup per view.
-Views from below the table (``d_z < 0``) see nothing above it: the table blocks their rays.
+Views from below the table (``d_z < 0``) see nothing above it: the table blocks their rays
+(``VisibilityParams.below_table_tolerance_rad`` lets a view registered slightly low count).
 
 :func:`unknown_space` evaluates the test on a voxel grid around the cloud and returns the
 centres of the unknown voxels on the boundary of the unknown region, which is what a gripper
@@ -92,8 +93,10 @@ class DepthMaps:
             raise ValueError("view_directions: expected non-zero directions, got a zero row")
         V = V / norms[:, None]
         self.params = params
-        #: (u, 3) directions of the views that can see above the table (d_z >= 0).
-        self.directions = V[V[:, 2] >= -1e-12]
+        #: (u, 3) directions of the views that can see above the table (d_z >= 0, or
+        #: within ``params.below_table_tolerance_rad`` below it).
+        floor = max(1e-12, math.sin(params.below_table_tolerance_rad))
+        self.directions = V[V[:, 2] >= -floor]
         cell = params.cell_m
         r_cells = params.ray_radius_m / cell
         R = int(math.ceil(r_cells))
