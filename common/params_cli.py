@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 
 from common.params import (
     CRITERIA,
@@ -156,6 +157,14 @@ def add_registration_args(parser: argparse.ArgumentParser) -> None:
              "solved again from perturbed starts; weak small overlaps rejected) (default)")
 
 
+def add_horizon_arg(group) -> None:
+    """``--horizon-tolerance-deg`` (read by :func:`perception_params_from_args`)."""
+    group.add_argument("--horizon-tolerance-deg", type=float, default=None, metavar="DEG",
+                       help="a view registered at most this far below the table plane still "
+                            "carves free space for the executable search "
+                            "(VisibilityParams.below_table_tolerance_rad; default 0: off)")
+
+
 def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> None:
     """The grasp stage's flags: ``--mu`` (unless given by :func:`add_loop_args`), ``--top-k``."""
     g = parser.add_argument_group("grasp")
@@ -173,6 +182,7 @@ def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> Non
     default_gripper = PerceptionParams().gripper.name
     g.add_argument("--gripper", choices=sorted(GRIPPERS), default=None,
                    help=f"gripper preset (common.params.GRIPPERS; {default_gripper})")
+    add_horizon_arg(g)
     g.add_argument("--grip-force", type=float, default=None, metavar="N",
                    help=f"squeeze of each pad, newtons: what the weight rule divides the "
                         f"estimated weight by and the physics check's pads squeeze with "
@@ -203,6 +213,14 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
         search = base.executable_search if criterion is None else criterion == "executable"
     registration = (STRICT_REGISTRATION if getattr(args, "registration", None) == "strict"
                     else base.registration)
+    executable = base.executable
+    horizon = getattr(args, "horizon_tolerance_deg", None)
+    if horizon is not None:
+        if not (math.isfinite(horizon) and 0.0 <= horizon < 90.0):
+            raise ValueError(f"--horizon-tolerance-deg: expected degrees in [0, 90), got "
+                             f"{horizon!r}")
+        executable = dataclasses.replace(executable, visibility=dataclasses.replace(
+            executable.visibility, below_table_tolerance_rad=math.radians(horizon)))
     return dataclasses.replace(base, grasps=grasps, top_k=top_k, gripper=gripper,
                                executable_search=bool(search),
-                               registration=registration)
+                               registration=registration, executable=executable)

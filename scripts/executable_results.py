@@ -51,7 +51,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="the next-view strategy of every run (seed)")
     p.add_argument("--criteria", nargs="+", default=["report", "executable"],
                    choices=("report", "executable"))
+    p.add_argument("--horizon-tolerance-deg", default=None,
+                   help="nbv evaluate's --horizon-tolerance-deg (docs/grasping.md, 'Views at "
+                        "the horizon'; default: off)")
     args = p.parse_args(argv)
+    extra = ([] if args.horizon_tolerance_deg is None
+             else ["--horizon-tolerance-deg", str(args.horizon_tolerance_deg)])
     out = Path(args.out or tempfile.mkdtemp(prefix="nbv-exec-"))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
@@ -62,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
                 path = out / f"{args.strategy}_{crit}_{name.replace(' ', '_')}_mu{mu}.json"
                 cmd = [sys.executable, "-m", "services.cli", "evaluate", *flags, "--strategy",
                        args.strategy, "--seed", "0", "--criterion", crit, "--physics",
-                       "--physics-mu", mu, "--json", str(path)]
+                       "--physics-mu", mu, "--json", str(path), *extra]
                 subprocess.run(cmd, check=True, cwd=ROOT, stderr=subprocess.DEVNULL)
                 cells.append(json.loads(path.read_text())["summary"])
                 runs.append(json.loads(path.read_text())["runs"])

@@ -118,6 +118,14 @@ def test_the_gripper_is_in_the_parameter_tree_and_one_flag_switches_it():
         == STUDY_PADS
     with pytest.raises(SystemExit):
         ap.parse_args(["--gripper", "nope"])
+    # the horizon tolerance reaches the executable search's visibility (off by default)
+    vis = perception_params_from_args(ap.parse_args([])).executable.visibility
+    assert vis.below_table_tolerance_rad == 0.0
+    vis = perception_params_from_args(
+        ap.parse_args(["--horizon-tolerance-deg", "2"])).executable.visibility
+    assert vis.below_table_tolerance_rad == pytest.approx(math.radians(2))
+    with pytest.raises(ValueError, match="horizon-tolerance-deg"):
+        perception_params_from_args(ap.parse_args(["--horizon-tolerance-deg", "-1"]))
 
 
 def test_grasp_frames_are_right_handed_and_start_straight_down():

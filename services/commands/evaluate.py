@@ -6,7 +6,12 @@ import json
 import sys
 import time
 
-from common.params_cli import add_loop_args, add_registration_args, loop_params_from_args
+from common.params_cli import (
+    add_horizon_arg,
+    add_loop_args,
+    add_registration_args,
+    loop_params_from_args,
+)
 from common.params_cli import perception_params_from_args as perception_from_args
 
 __all__ = ["add_commands",
@@ -241,6 +246,7 @@ def add_commands(sub) -> None:
     add_object_args(p)
     add_loop_args(p)
     add_registration_args(p)
+    add_horizon_arg(p)
     p.add_argument("--strategy", choices=("seed", "random", "oracle", "ig", "antipodal"),
                    default="seed")
     p.add_argument("--timings", action="store_true",
