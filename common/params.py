@@ -19,12 +19,15 @@ __all__ = ["DepthCamera", "SENSOR_KINDS", "SensorModel", "ScannerParams", "Regis
            "PatchParams", "GraspParams", "GripperParams", "ROBOTIQ_2F_140", "STUDY_PADS",
            "GRIPPERS", "gripper_preset",
            "VisibilityParams", "ExecutableParams", "PerceptionParams", "VoteParams", "LoopParams",
-           "NbvParams", "METHODS", "EARLIER_GRASPS", "CRITERIA", "GRAVITY_M_S2",
+           "NbvParams", "METHODS", "NORMALS_METHODS", "EARLIER_GRASPS", "CRITERIA", "GRAVITY_M_S2",
            "STRICT_REGISTRATION",
            "DecompositionParams", "PhysicsParams"]
 
 #: Registration methods (:attr:`RegistrationParams.method`).
 METHODS = ("point_to_plane", "point_to_point")
+#: Normal estimation methods (``RegistrationParams.normals_method``,
+#: :func:`services.fusion.registration.estimate_normals`).
+NORMALS_METHODS = ("legacy", "tensor")
 #: What ends a search (:attr:`LoopParams.criterion`) -> (the ``Grasp`` field it ranks and
 #: judges by, its default threshold). ``report``: the report's Q >= 0.75 (section 5.5).
 #: ``executable``: an executable grasp with ``q_gravity`` >= 0.35, calibrated on the physics
@@ -311,9 +314,9 @@ class RegistrationParams:
     multiview_min_views: int = 0
 
     def __post_init__(self):
-        if self.normals_method not in ("legacy", "tensor"):
-            raise ValueError(f"RegistrationParams.normals_method: expected 'legacy' or "
-                             f"'tensor', got {self.normals_method!r}")
+        if self.normals_method not in NORMALS_METHODS:
+            raise ValueError(f"RegistrationParams.normals_method: expected one of "
+                             f"{NORMALS_METHODS}, got {self.normals_method!r}")
         if self.method not in METHODS:
             raise ValueError(f"RegistrationParams.method: expected one of {METHODS}, "
                              f"got {self.method!r}")

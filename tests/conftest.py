@@ -1,4 +1,4 @@
-"""Shared fixtures: the real-data folder (skips cleanly when absent).
+"""Shared fixtures: the real-data folder (skips cleanly when absent), two zenoh clients.
 
 Services keep a run log by default (``runs/`` in the working directory, which is the
 repository's for the processes tests start): ``NBV_RUN_LOG=off`` here, inherited by every
@@ -25,3 +25,13 @@ def data_dir():
     if not (root / "stanford-bunny-scans").is_dir():
         pytest.skip(f"real data not found at {root} (set {DATA_ENV}); skipping data tests")
     return root
+
+
+@pytest.fixture(scope="module")
+def client_pair():
+    """Two client sessions through a router in this process on a free loopback port (one
+    set per test module)."""
+    from helpers_zenoh import router_with_clients
+
+    with router_with_clients(2) as (_, sessions):
+        yield sessions

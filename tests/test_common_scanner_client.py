@@ -7,7 +7,7 @@ import json
 
 import pytest
 import zenoh
-from helpers_zenoh import router_with_clients, wait_until
+from helpers_zenoh import wait_until
 
 from common.keys import KeySpace
 from common.scanner_client import ViewsCache
@@ -19,14 +19,8 @@ pytestmark = pytest.mark.integration
 K = KeySpace("vc")
 
 
-@pytest.fixture(scope="module")
-def pair():
-    with router_with_clients(2) as (_, sessions):
-        yield sessions
-
-
-def test_views_are_kept_until_a_scanner_token_changes(pair):
-    planner, scanner = pair
+def test_views_are_kept_until_a_scanner_token_changes(client_pair):
+    planner, scanner = client_pair
     holding = {"object": "block"}
 
     def answer(query):

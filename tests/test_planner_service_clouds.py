@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 import pytest
-from helpers_zenoh import router_with_clients, wait_subscribed, wait_until
+from helpers_zenoh import wait_subscribed, wait_until
 
 from common.keys import KeySpace
 from common.messages import FusedCloud, RunRequest
@@ -23,12 +23,6 @@ from services.planner.main import CLOUDS_KEPT, RunFailed, _Inbox, _Runs
 pytestmark = pytest.mark.integration
 
 K = KeySpace("clouds")
-
-
-@pytest.fixture(scope="module")
-def sessions():
-    with router_with_clients(2) as (_, pair):
-        yield pair
 
 
 def context(session) -> ServiceContext:
@@ -42,8 +36,8 @@ def cloud(run_id: str, views, n: int = 5) -> FusedCloud:
     return FusedCloud(run_id, "block", list(views), rng.normal(size=(n, 3)) * 0.01, d)
 
 
-def test_the_cloud_of_the_step_is_found_before_or_after_its_grasps(sessions):
-    planner, fusion = sessions
+def test_the_cloud_of_the_step_is_found_before_or_after_its_grasps(client_pair):
+    planner, fusion = client_pair
     inbox = _Inbox(context(planner), "r1", clouds=True)
     try:
         wait_subscribed(fusion, [K.fused_cloud("r1")], 10)
@@ -68,8 +62,8 @@ def test_the_cloud_of_the_step_is_found_before_or_after_its_grasps(sessions):
         inbox.close()
 
 
-def test_clouds_nobody_asks_for_are_bounded(sessions):
-    planner, fusion = sessions
+def test_clouds_nobody_asks_for_are_bounded(client_pair):
+    planner, fusion = client_pair
     inbox = _Inbox(context(planner), "r2", clouds=True)
     try:
         wait_subscribed(fusion, [K.fused_cloud("r2")], 10)
@@ -89,8 +83,8 @@ def test_clouds_nobody_asks_for_are_bounded(sessions):
         inbox.close()
 
 
-def test_a_seed_run_does_not_subscribe_to_clouds(sessions):
-    planner, _ = sessions
+def test_a_seed_run_does_not_subscribe_to_clouds(client_pair):
+    planner, _ = client_pair
     ctx = context(planner)
     inbox = _Inbox(ctx, "r3")
     try:

@@ -75,8 +75,8 @@ class Conditioning:
     condition_number: float
     centre: np.ndarray  # (3,) centroid of the paired scan points
     radius: float
-    largest: float = 0.0  # the largest eigenvalue (per pair)
-    n_pairs: int = 0
+    largest: float  # the largest eigenvalue (per pair)
+    n_pairs: int
 
     def constrained(self, min_ratio: float) -> np.ndarray:
         return self.rel >= min_ratio

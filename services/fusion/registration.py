@@ -58,7 +58,7 @@ from common.geometry import (
     rotation_angle,
     transform_points,
 )
-from common.params import RegistrationParams
+from common.params import NORMALS_METHODS, RegistrationParams
 from services.fusion.degeneracy import (
     MIN_POINTS,
     Conditioning,
@@ -149,10 +149,6 @@ class RegistrationResult:
     stages_m: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
-#: Normal estimation methods (``RegistrationParams.normals_method``).
-NORMALS_METHODS = ("legacy", "tensor")
-
-
 def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None,
                      method: str = "legacy") -> np.ndarray:
     """Unit surface normals from local plane fits (open3d).
@@ -178,7 +174,7 @@ def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None,
     towards : (3,) float64, optional
         Flip normals to a positive dot product with this direction (object -> sensor).
     method : str
-        One of :data:`NORMALS_METHODS`.
+        One of :data:`common.params.NORMALS_METHODS`.
 
     Returns
     -------
