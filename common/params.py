@@ -689,8 +689,8 @@ class VisibilityParams:
     below_table_tolerance_rad : float
         A view whose registered direction points at most this far below the table plane
         still carves free space (a horizon view registered a fraction of a degree low is
-        still a horizon view). 0 (the default): only views with ``d_z >= 0`` carve.
-        Measured, not the default (docs/grasping.md, "Views at the horizon").
+        still a horizon view). Default 2 degrees (docs/grasping.md, "Views at the horizon");
+        0: only views with ``d_z >= 0`` carve.
     """
 
     ray_radius_m: float = 1.0e-3
@@ -700,7 +700,7 @@ class VisibilityParams:
     max_shadow_m: float = 0.15
     table_z: float = 0.0
     max_voxels: int = 1_500_000
-    below_table_tolerance_rad: float = 0.0
+    below_table_tolerance_rad: float = math.radians(2.0)
 
     def __post_init__(self):
         for name in ("ray_radius_m", "cell_m", "voxel_m", "max_shadow_m"):

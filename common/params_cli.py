@@ -162,7 +162,7 @@ def add_horizon_arg(group) -> None:
     group.add_argument("--horizon-tolerance-deg", type=float, default=None, metavar="DEG",
                        help="a view registered at most this far below the table plane still "
                             "carves free space for the executable search "
-                            "(VisibilityParams.below_table_tolerance_rad; default 0: off)")
+                            "(VisibilityParams.below_table_tolerance_rad; default 2; 0: off)")
 
 
 def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> None:

@@ -118,12 +118,15 @@ def test_the_gripper_is_in_the_parameter_tree_and_one_flag_switches_it():
         == STUDY_PADS
     with pytest.raises(SystemExit):
         ap.parse_args(["--gripper", "nope"])
-    # the horizon tolerance reaches the executable search's visibility (off by default)
+    # the horizon tolerance reaches the executable search's visibility (2 deg by default)
     vis = perception_params_from_args(ap.parse_args([])).executable.visibility
+    assert vis.below_table_tolerance_rad == pytest.approx(math.radians(2))
+    vis = perception_params_from_args(
+        ap.parse_args(["--horizon-tolerance-deg", "0"])).executable.visibility
     assert vis.below_table_tolerance_rad == 0.0
     vis = perception_params_from_args(
-        ap.parse_args(["--horizon-tolerance-deg", "2"])).executable.visibility
-    assert vis.below_table_tolerance_rad == pytest.approx(math.radians(2))
+        ap.parse_args(["--horizon-tolerance-deg", "1.5"])).executable.visibility
+    assert vis.below_table_tolerance_rad == pytest.approx(math.radians(1.5))
     with pytest.raises(ValueError, match="horizon-tolerance-deg"):
         perception_params_from_args(ap.parse_args(["--horizon-tolerance-deg", "-1"]))
 
@@ -470,11 +473,13 @@ def test_a_view_registered_just_below_the_table_carves_only_with_the_tolerance()
     rng = np.random.default_rng(0)
     cloud = rng.uniform([-0.02, -0.02, 0.0], [0.02, 0.02, 0.04], (500, 3))
     low = np.array([[math.cos(math.radians(-0.3)), 0.0, math.sin(math.radians(-0.3))]])
-    assert DepthMaps(cloud, low).directions.shape == (0, 3)  # the default: the table blocks it
-    maps = DepthMaps(cloud, low, VisibilityParams(below_table_tolerance_rad=math.radians(2)))
+    off = VisibilityParams(below_table_tolerance_rad=0.0)
+    assert DepthMaps(cloud, low, off).directions.shape == (0, 3)  # no tolerance: table blocks it
+    maps = DepthMaps(cloud, low)  # the default: 2 deg
+    assert maps.params.below_table_tolerance_rad == pytest.approx(math.radians(2))
     assert maps.directions.shape == (1, 3)
     ahead = np.array([[0.05, 0.0, 0.02]])  # between the sensor and the cloud: seen free
-    assert maps.seen_free(ahead).all() and not DepthMaps(cloud, low).seen_free(ahead).any()
+    assert maps.seen_free(ahead).all() and not DepthMaps(cloud, low, off).seen_free(ahead).any()
     # a view 3 deg low stays blocked at 2 deg
     lower = np.array([[math.cos(math.radians(-3)), 0.0, math.sin(math.radians(-3))]])
     assert DepthMaps(cloud, lower, maps.params).directions.shape == (0, 3)
