@@ -1,0 +1,172 @@
+"""What a second view gives, beside what ``antipodal`` predicted for it (issue 11 diagnostics).
+
+After each initial view of a suite condition (scripts/nbv_suite.py), the ``antipodal``
+strategy's terms for every candidate cell (one-view and two-view chance of completing a
+predicted pair, information gain, predicted overlap, the planner's feasibility mask) are
+recorded beside what taking that cell actually gives: registered or not (and the rule),
+the executable criterion met or not. Usage (from the repository root)::
+
+    .venv/bin/python scripts/second_view_study.py --condition x35 --json F.json \\
+        [--objects block stone ...]
+    .venv/bin/python scripts/second_view_study.py --summary F.json [F2.json ...]
+
+The summary prints, for the tuning objects (block, stone, foam brick) and the held-out ones
+apart: the share of candidates that register and that complete the grasp by elevation, how
+well each term ranks the candidates (ROC AUC for "registers" and "completes"), and how often
+the candidate the strategy chose, or the best by each single term, completes the grasp. It is
+a study of the first decision only (the oracle needs 2 views in most cells, so that decision
+decides most of a strategy's mean views).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import nbv_suite  # noqa: E402
+
+TERMS = ("score", "one", "two", "ig", "overlap")
+
+
+def study(cname: str, objects: list[str]) -> list[dict]:
+    from services.grasp.stage import grasp_set_message
+    from services.perception.pipeline import perceive, perceive_messages
+    from services.planner.loop import initial_rows
+    from services.planner.planner import (
+        Planner,
+        ScanOutcome,
+        best_so_far,
+        make_strategy,
+        meets_criterion,
+    )
+
+    cond = nbv_suite.SUITE[cname]
+    available = nbv_suite.objects()
+    rows = []
+    for o in objects:
+        scanner = nbv_suite.make_scanner(available[o], cond)
+        loop, perc = nbv_suite.params(cond, nbv_suite.criterion_of(cname))
+        sphere = scanner.view_sphere
+        D = sphere.directions
+        for r0 in initial_rows(sphere, "all", loop.initial_elevation_deg):
+            strategy = make_strategy("antipodal", loop)
+            planner = Planner(sphere, strategy, loop, run_id="study")
+            scan0 = scanner.capture(int(sphere.ids[r0]), run_id="study")
+            step, patches, grasps = perceive_messages(None, scan0, perc, "study")
+            chosen = planner.step(ScanOutcome(r0, step.report, patches, grasps,
+                                              cloud=step.state)).decision.next_row
+            if chosen is None:  # the first view already ends the run
+                continue
+            feasible = planner._feasible()
+            score, one, two, ig = strategy._scores(D, strategy._travel(sphere),
+                                                   strategy.pairs())
+            overlap = strategy.overlap(D, strategy.grid.front_images(D))
+            first = perceive(None, scan0, perc)
+            gs0 = grasp_set_message("study", 1, first.state.points.shape[0],
+                                    first.patches.centres.shape[0], first.evaluation,
+                                    perc.top_k)
+            best0 = best_so_far(None, gs0, loop.earlier_grasps, loop.measure,
+                                loop.weight_safety)
+            for r in range(len(sphere)):
+                if r == r0:
+                    continue
+                res = perceive(first.state, scanner.capture(int(sphere.ids[r]), run_id="study"),
+                               perc)
+                success = False
+                if res.report.accepted:
+                    gs = grasp_set_message("study", 2, res.state.points.shape[0],
+                                           res.patches.centres.shape[0], res.evaluation,
+                                           perc.top_k)
+                    b = best_so_far(best0, gs, loop.earlier_grasps, loop.measure,
+                                    loop.weight_safety)
+                    success = bool(meets_criterion(b, gs, loop))
+                rows.append(dict(
+                    condition=cname, object=o, initial=int(sphere.ids[r0]),
+                    cand=int(sphere.ids[r]), chosen=bool(r == chosen),
+                    feasible=None if feasible is None else bool(feasible[r]),
+                    dir=D[r].tolist(), dir0=D[r0].tolist(), score=float(score[r]),
+                    one=float(one[r]), two=float(two[r]), ig=float(ig[r]),
+                    overlap=float(overlap[r]), accepted=bool(res.report.accepted),
+                    rule=res.report.rule, success=success))
+            print(f"{cname} {o} from {sphere.ids[r0]}: chose {sphere.ids[chosen]}, completing "
+                  f"{[x['cand'] for x in rows[-(len(sphere) - 1):] if x['success']]}",
+                  flush=True)
+    return rows
+
+
+def _auc(x, y) -> float:
+    from scipy.stats import rankdata
+
+    x, y = np.asarray(x, float), np.asarray(y, bool)
+    if y.all() or not y.any():
+        return float("nan")
+    r = rankdata(x)
+    n1, n0 = int(y.sum()), int((~y).sum())
+    return float((r[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
+
+
+def summary(rows: list[dict]) -> None:
+    rows = [r for r in rows if r["feasible"] is not False]  # what the strategy chooses among
+    for cls in ("tuning", "held out"):
+        R = [r for r in rows if (r["object"] in nbv_suite.TUNING) == (cls == "tuning")]
+        if not R:
+            continue
+        groups = collections.defaultdict(list)
+        for r in R:
+            groups[(r["condition"], r["object"], r["initial"])].append(r)
+        print(f"## {cls}: {len(groups)} first decisions, {len(R)} feasible candidates")
+        el = np.degrees(np.arcsin(np.clip([r["dir"][2] for r in R], -1, 1)))
+        for lo, hi, name in ((-1, 5, "elevation < 5 deg"), (5, 80, "5-80 deg"),
+                             (80, 91, ">= 80 deg")):
+            m = (el >= lo) & (el < hi)
+            if m.any():
+                acc = np.mean([R[i]["accepted"] for i in np.flatnonzero(m)])
+                suc = np.mean([R[i]["success"] for i in np.flatnonzero(m)])
+                print(f"  {name}: {int(m.sum())} candidates, register {acc:.2f}, "
+                      f"complete the grasp {suc:.2f}")
+        for label in ("accepted", "success"):
+            y = [r[label] for r in R]
+            aucs = ", ".join(f"{t} {_auc([r[t] for r in R], y):.2f}" for t in TERMS)
+            print(f"  AUC for {'registering' if label == 'accepted' else 'completing'}: {aucs}")
+        chosen = [r["success"] for v in groups.values() for r in v if r["chosen"]]
+        print(f"  the strategy's choice completes the grasp in {np.mean(chosen):.2f}")
+        for t in TERMS:
+            hit = np.mean([max(v, key=lambda r: r[t])["success"] for v in groups.values()])
+            print(f"  the best by {t} alone completes it in {hit:.2f}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--condition", choices=tuple(nbv_suite.SUITE), default="x35")
+    ap.add_argument("--objects", nargs="*",
+                    default=["block", "stone", "YcbFoamBrick", "YcbGelatinBox",
+                             "YcbPottedMeatCan", "YcbTomatoSoupCan"])
+    ap.add_argument("--json", metavar="FILE", help="write the per-candidate rows here")
+    ap.add_argument("--summary", nargs="*", metavar="FILE",
+                    help="only summarise these files (rows of earlier runs)")
+    a = ap.parse_args()
+    if a.summary:
+        summary([r for f in a.summary for r in json.loads(Path(f).read_text())])
+        return 0
+    missing = [o for o in a.objects if o not in nbv_suite.objects()]
+    if missing:
+        ap.error(f"--objects: expected names from {sorted(nbv_suite.objects())}, got {missing}")
+    rows = study(a.condition, a.objects)
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows))
+    summary(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
