@@ -304,14 +304,15 @@ def test_antipodal_under_the_executable_criterion_over_the_services_equals_nbv_e
     # issue 11: antipodal's parameters follow the run's criterion (its gain weight under the
     # executable one); the planner service builds the strategy from RunRequest's criterion
     # as `nbv evaluate` does from its flags, so both take the same views to the same grasp.
-    # From azimuth 45 at q_gravity >= 1.0 the weight decides the run (in process: views
-    # 3, 8, 16, 2, 10, 5 with the executable weight 0.3; 3, 8, 16, 2, 10, 6, 13, 14 with 0.1).
+    # From azimuth 135 at q_gravity >= 1.0 the weight decides the run (in process, with the
+    # 2-deg horizon tolerance: views 7, 4, 12, 2, 10, 5, 6, 13, 14 with the executable
+    # weight 0.3; 7, 4, 12, 2, 9, 10, 5, 6, 13, 14 with 0.1).
     result = request_run(stack["session"], K, RunRequest(
-        "stack-antipodal-exec", strategy="antipodal", initial_azimuth_deg=45.0, seed=SEED,
+        "stack-antipodal-exec", strategy="antipodal", initial_azimuth_deg=135.0, seed=SEED,
         criterion="executable", quality_threshold=1.0), timeout_s=180)
     assert result.success, result.reason
     assert "q_gravity" in result.reason and len(result.views) >= 3
-    want = evaluate_record("antipodal", 45.0, "executable", 1.0)
+    want = evaluate_record("antipodal", 135.0, "executable", 1.0)
     print(f"\nantipodal, executable: views {[v['id'] for v in result.views]}; nbv evaluate "
           f"views {[v['id'] for v in want['views']]}")
     close_json(result_record(result), want)
