@@ -34,7 +34,36 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import nbv_suite  # noqa: E402
 
-TERMS = ("score", "one", "two", "ig", "overlap")
+TERMS = ("score", "one", "two", "ig", "overlap", "reg_share", "reg_weakest")
+
+
+def registrability(strategy, D, min_facing: float = 0.1) -> dict:
+    """Per candidate direction, what the occupancy grid predicts about registering a scan
+    from it: ``reg_occ`` / ``reg_unknown``, the occupied / unknown hull elements it would see
+    facing it (cosine >= ``min_facing``, as ``register()`` keeps model points), ``reg_share``
+    the occupied share, and ``reg_weakest`` the smallest eigenvalue ratio of the point-to-plane
+    information matrix of those occupied elements (rotations scaled by their RMS radius, as
+    :mod:`services.fusion.degeneracy` does): near 0 when the overlap leaves a direction free."""
+    grid = strategy.grid
+    flat, n, _ = strategy.hull()
+    occ = grid.occupied[flat]
+    pos = grid.centres[flat] + grid.centre
+    seen = grid.visible(pos, D, grid.front_images(D)) & ((n @ D.T) >= min_facing)
+    n_occ = seen[occ].sum(axis=0)
+    n_unk = seen[~occ].sum(axis=0)
+    weakest = np.zeros(len(D))
+    for m in range(len(D)):
+        sel = occ & seen[:, m]
+        if sel.sum() < 6:
+            continue
+        p, q = pos[sel], n[sel]
+        c = p.mean(axis=0)
+        r = max(float(np.sqrt(((p - c) ** 2).sum(axis=1).mean())), 1e-9)
+        J = np.hstack([np.cross(p - c, q) / r, q])
+        w = np.linalg.eigvalsh(J.T @ J)
+        weakest[m] = w[0] / w[-1] if w[-1] > 0 else 0.0
+    return {"reg_occ": n_occ, "reg_unknown": n_unk,
+            "reg_share": n_occ / np.maximum(n_occ + n_unk, 1), "reg_weakest": weakest}
 
 
 def study(cname: str, objects: list[str]) -> list[dict]:
@@ -70,6 +99,7 @@ def study(cname: str, objects: list[str]) -> list[dict]:
             score, one, two, ig = strategy._scores(D, strategy._travel(sphere),
                                                    strategy.pairs())
             overlap = strategy.overlap(D, strategy.grid.front_images(D))
+            reg = registrability(strategy, D)
             first = perceive(None, scan0, perc)
             gs0 = grasp_set_message("study", 1, first.state.points.shape[0],
                                     first.patches.centres.shape[0], first.evaluation,
@@ -95,7 +125,8 @@ def study(cname: str, objects: list[str]) -> list[dict]:
                     feasible=None if feasible is None else bool(feasible[r]),
                     dir=D[r].tolist(), dir0=D[r0].tolist(), score=float(score[r]),
                     one=float(one[r]), two=float(two[r]), ig=float(ig[r]),
-                    overlap=float(overlap[r]), accepted=bool(res.report.accepted),
+                    overlap=float(overlap[r]), **{k: float(v[r]) for k, v in reg.items()},
+                    accepted=bool(res.report.accepted),
                     rule=res.report.rule, success=success))
             print(f"{cname} {o} from {sphere.ids[r0]}: chose {sphere.ids[chosen]}, completing "
                   f"{[x['cand'] for x in rows[-(len(sphere) - 1):] if x['success']]}",
@@ -114,7 +145,10 @@ def _auc(x, y) -> float:
     return float((r[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
 
 
-def summary(rows: list[dict]) -> None:
+def summary(rows: list[dict], gate: tuple[str, float] | None = None) -> None:
+    """Print the tables of the module docstring; ``gate = (term, tau)``: also how often the
+    best-scored candidate among those with ``term >= tau`` (all, if none) completes the grasp,
+    per object (a re-scoring of the recorded rows, not a run of the loop)."""
     rows = [r for r in rows if r["feasible"] is not False]  # what the strategy chooses among
     for cls in ("tuning", "held out"):
         R = [r for r in rows if (r["object"] in nbv_suite.TUNING) == (cls == "tuning")]
@@ -142,6 +176,17 @@ def summary(rows: list[dict]) -> None:
         for t in TERMS:
             hit = np.mean([max(v, key=lambda r: r[t])["success"] for v in groups.values()])
             print(f"  the best by {t} alone completes it in {hit:.2f}")
+        if gate is not None:
+            term, tau = gate
+            per = collections.defaultdict(list)
+            for (_, o, _), v in groups.items():
+                for name, pick in (("chosen", [r for r in v if r["chosen"]]),
+                                   ("gated", [r for r in v if r[term] >= tau] or v)):
+                    per[(o, name)].append(max(pick, key=lambda r: r["score"])["success"])
+            for o in sorted({o for o, _ in per}):
+                print(f"  {o}: the choice completes {sum(per[(o, 'chosen')])} of "
+                      f"{len(per[(o, 'chosen')])}, the best-scored with {term} >= {tau:g} "
+                      f"{sum(per[(o, 'gated')])}")
 
 
 def main() -> int:
@@ -154,9 +199,17 @@ def main() -> int:
     ap.add_argument("--json", metavar="FILE", help="write the per-candidate rows here")
     ap.add_argument("--summary", nargs="*", metavar="FILE",
                     help="only summarise these files (rows of earlier runs)")
+    ap.add_argument("--gate", metavar="TERM=TAU",
+                    help="also re-score with a gate, e.g. reg_share=0.014 (see summary())")
     a = ap.parse_args()
+    gate = None
+    if a.gate:
+        term, _, tau = a.gate.partition("=")
+        if term not in TERMS or not tau:
+            ap.error(f"--gate: expected TERM=TAU with TERM one of {TERMS}, got {a.gate!r}")
+        gate = (term, float(tau))
     if a.summary:
-        summary([r for f in a.summary for r in json.loads(Path(f).read_text())])
+        summary([r for f in a.summary for r in json.loads(Path(f).read_text())], gate)
         return 0
     missing = [o for o in a.objects if o not in nbv_suite.objects()]
     if missing:
@@ -164,7 +217,7 @@ def main() -> int:
     rows = study(a.condition, a.objects)
     if a.json:
         Path(a.json).write_text(json.dumps(rows))
-    summary(rows)
+    summary(rows, gate)
     return 0
 
 
