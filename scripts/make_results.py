@@ -192,8 +192,9 @@ def pairs_section(img: Path) -> list[str]:
 
 DISCUSSION = """## What the numbers say
 
-Measured on 2026-12-15 with the code of this commit; the tables above are regenerated, this
-paragraph is not, so re-read it against them after a change.
+Measured on 2026-12-15 (random's figures with 5 seeds on 2026-12-16) with the code of this
+commit; the tables above are regenerated, this paragraph is not, so re-read it against them
+after a change.
 
 * **Counting.** Every scan the robot takes counts as a view, registered or not (the report
   counted only registered views: its 0/45 -> 180/45 sequences hide a rejected 180/0 scan).
@@ -202,9 +203,9 @@ paragraph is not, so re-read it against them after a change.
   most unregistrable views cost no scan; those that still fail are re-voted, as in the report.
 * **The report's conditions.** On the block and the YCB boxes, two roughly opposed views
   give a good grasp: the seed strategy needs exactly the oracle's 2 views from every initial
-  view (the report: 6 of 8 block runs within 2); random needs 2.6-3.1 on average. Here the
+  view (the report: 6 of 8 block runs within 2); random needs 2.7-3.0 on average. Here the
   choice of the first next view is all that matters.
-* **Where the seed strategy loses to random** (bunny scans, potted meat can; by 0.1-0.3
+* **Where the seed strategy loses to random** (bunny scans, potted meat can; by 0.03-0.3
   views): the vote asks for the view most opposite the patches, which is the view sharing
   least with the model. When the overlap prediction lets such a view through and ICP then
   rejects it (n/30 or facing check), the scan is wasted; random picks are more often
@@ -217,7 +218,7 @@ paragraph is not, so re-read it against them after a change.
   graspable sides are seen from the horizon, whose views share little with the 45-degree
   initial view (the report's own finding, its section 7.1).
 * **Harder conditions.** At Q >= 0.9 with mu = 1.0 the stone separates the strategies:
-  oracle 3.1, seed 7.5 (62% success), random 10.1 (46%). The seed strategy keeps voting for
+  oracle 3.1, seed 7.5 (62% success), random 10.2 (42%). The seed strategy keeps voting for
   horizon cells around the stone, where each new view adds little; the report saw the same
   (5 views typical for its stone). At mu = 0.3 on the geodesic sphere (elevation 10-70 deg)
   almost nothing reaches Q >= 0.9 on the stone, for any strategy (oracle 2 of 8 within its
@@ -248,8 +249,10 @@ def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) ->
         lines += ["", f"![views to grasp, {cname}](img/views_{cname}.png)", ""]
         lines += _ordering_notes(per_obj)
     lines += [DISCUSSION]
-    # scripts/nbv_suite.py --markdown (issue 11): the executable suite, then the report's
-    for name in ("results_suite.md", "results_suite_report.md"):
+    # Sections measured by other commands, each naming its own: the depth camera (issue 15,
+    # `nbv evaluate --sensor`), then scripts/nbv_suite.py --markdown (issue 11): the
+    # executable suite, then the report's
+    for name in ("results_depth.md", "results_suite.md", "results_suite_report.md"):
         suite = ROOT / "docs" / name
         if suite.exists():
             lines += [suite.read_text()]
