@@ -1,0 +1,81 @@
+"""scripts/second_view_study.py: its summary's arithmetic on hand-made rows (no run is made)
+and its registrability terms on a real occupancy grid."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def study():
+    sys.path.insert(0, str(ROOT / "scripts"))
+    spec = importlib.util.spec_from_file_location("second_view_study",
+                                                  ROOT / "scripts" / "second_view_study.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _row(obj, initial, cand, score, success, chosen=False, accepted=True, z=0.7, **terms):
+    row = dict(condition="x35", object=obj, initial=initial, cand=cand, chosen=chosen,
+               feasible=True, dir=[float(np.sqrt(1 - z * z)), 0.0, z], dir0=[0.0, 0.7, 0.7],
+               score=score, one=score, two=0.0, ig=0.0, overlap=0.0, reg_share=0.5,
+               reg_weakest=0.01, accepted=accepted, rule="accepted", success=success)
+    row.update(terms)
+    return row
+
+
+def test_auc_ranks_and_refuses_one_class(study):
+    assert study._auc([1, 2, 3, 4], [0, 0, 1, 1]) == 1.0
+    assert study._auc([4, 3, 2, 1], [0, 0, 1, 1]) == 0.0
+    assert study._auc([1, 1, 1, 1], [0, 1, 0, 1]) == 0.5  # ties count half
+    assert np.isnan(study._auc([1, 2], [1, 1]))
+
+
+def test_summary_counts_choices_and_the_gate(study, capsys):
+    rows = [
+        # block from 1: the chosen (best-scored) candidate completes the grasp
+        _row("block", 1, 2, 0.9, True, chosen=True), _row("block", 1, 3, 0.1, False),
+        # the can from 1: the best-scored one does not register; the gate removes it
+        _row("YcbPottedMeatCan", 1, 2, 0.9, False, chosen=True, accepted=False, reg_share=0.0),
+        _row("YcbPottedMeatCan", 1, 3, 0.5, True),
+        # infeasible candidates are not among the choices
+        {**_row("YcbPottedMeatCan", 1, 4, 2.0, True), "feasible": False},
+    ]
+    study.summary(rows, gate=("reg_share", 0.1))
+    out = capsys.readouterr().out
+    assert "## tuning: 1 first decisions, 2 feasible candidates" in out
+    assert "## held out: 1 first decisions, 2 feasible candidates" in out
+    assert "block: the choice completes 1 of 1, the best-scored with reg_share >= 0.1 1" in out
+    assert ("YcbPottedMeatCan: the choice completes 0 of 1, the best-scored with "
+            "reg_share >= 0.1 1") in out
+
+
+def test_registrability_sees_the_model_from_above_not_from_below(study):
+    from common.params import LoopParams
+    from services.planner.planner import make_strategy
+    from services.planner.strategies import Observation
+
+    # A flat 40 x 40 mm patch of a top face at z = 20 mm, seen from above.
+    g = np.linspace(-0.02, 0.02, 41)
+    P = np.array([[x, y, 0.02] for x in g for y in g])
+    strategy = make_strategy("antipodal", LoopParams())
+    up = np.array([0.0, 0.0, 1.0])
+    strategy.observe(Observation(row=0, accepted=True, direction=up, points=P,
+                                 view_dirs=np.tile(up, (len(P), 1)), mu=0.5, max_width_m=0.14))
+    D = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    reg = study.registrability(strategy, D)
+    assert reg["reg_occ"][0] > 0 and reg["reg_occ"][1] == 0
+    assert 0 < reg["reg_share"][0] <= 1 and reg["reg_share"][1] == 0
+    # one plane fixes three of six directions: its weakest direction is below the ratio at
+    # which registration counts a direction as constrained
+    from common.params import RegistrationParams
+
+    assert reg["reg_weakest"][0] < RegistrationParams().min_eigen_ratio
