@@ -66,7 +66,9 @@ def registrability(strategy, D, min_facing: float = 0.1) -> dict:
             "reg_share": n_occ / np.maximum(n_occ + n_unk, 1), "reg_weakest": weakest}
 
 
-def study(cname: str, objects: list[str]) -> list[dict]:
+def study(cname: str, objects: list[str], initial: str = "all") -> list[dict]:
+    """The rows of every (object, initial view) of condition ``cname``; ``initial`` as
+    ``nbv evaluate --initial`` (``all``: the 8 initial azimuths at elevation 45)."""
     from services.grasp.stage import grasp_set_message
     from services.perception.pipeline import perceive, perceive_messages
     from services.planner.loop import initial_rows
@@ -86,7 +88,7 @@ def study(cname: str, objects: list[str]) -> list[dict]:
         loop, perc = nbv_suite.params(cond, nbv_suite.criterion_of(cname))
         sphere = scanner.view_sphere
         D = sphere.directions
-        for r0 in initial_rows(sphere, "all", loop.initial_elevation_deg):
+        for r0 in initial_rows(sphere, initial, loop.initial_elevation_deg):
             strategy = make_strategy("antipodal", loop)
             planner = Planner(sphere, strategy, loop, run_id="study")
             scan0 = scanner.capture(int(sphere.ids[r0]), run_id="study")

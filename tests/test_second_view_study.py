@@ -79,3 +79,15 @@ def test_registrability_sees_the_model_from_above_not_from_below(study):
     from common.params import RegistrationParams
 
     assert reg["reg_weakest"][0] < RegistrationParams().min_eigen_ratio
+
+
+def test_a_study_row_is_what_taking_that_view_gives(study):
+    # the block from azimuth 0 (view 1): every other cell is tried once; the one the strategy
+    # chose is marked, and a candidate completes the grasp only if it registered
+    rows = study.study("x35", ["block"], initial="0")
+    assert len(rows) == 16 and {r["initial"] for r in rows} == {1}
+    assert sorted(r["cand"] for r in rows) == list(range(2, 18))
+    assert sum(r["chosen"] for r in rows) == 1
+    assert all(r["accepted"] for r in rows if r["success"])
+    assert any(r["success"] for r in rows)  # the oracle needs 2 views here
+    assert all(0.0 <= r["reg_share"] <= 1.0 and 0.0 <= r["one"] <= 1.0 for r in rows)
