@@ -148,8 +148,15 @@ def test_a_killed_service_restarts_and_the_run_ends_with_the_same_grasp(cell, re
         # the step after the kill was recovered by re-sending its request, not re-scanning
         assert replays >= 1
     else:
-        # the new planner resumed the logged run (nobody asked it to start one)
-        kinds = [r.kind for r in read_records(log_path(cell["run_log"], run_id, "planner"))]
+        # the new planner resumed the logged run (nobody asked it to start one). It logs the
+        # result just after publishing it (services/planner/main.py), so the record may land
+        # a moment after the client has the result: wait for it, briefly
+        path = log_path(cell["run_log"], run_id, "planner")
+        deadline = time.monotonic() + 5.0
+        kinds = [r.kind for r in read_records(path)]
+        while kinds[-1:] != ["result"] and time.monotonic() < deadline:
+            time.sleep(0.05)
+            kinds = [r.kind for r in read_records(path)]
         assert (kinds.count("request"), kinds.count("observation"), kinds[-1]) == \
             (1, 4, "result")
     assert all(pid_running(p.pid) for p in cell["procs"].values())
