@@ -216,11 +216,13 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
     executable = base.executable
     horizon = getattr(args, "horizon_tolerance_deg", None)
     if horizon is not None:
-        if not (math.isfinite(horizon) and 0.0 <= horizon < 90.0):
+        try:  # VisibilityParams checks the range; the error names the flag too
+            visibility = dataclasses.replace(executable.visibility,
+                                             below_table_tolerance_rad=math.radians(horizon))
+        except ValueError as exc:
             raise ValueError(f"--horizon-tolerance-deg: expected degrees in [0, 90), got "
-                             f"{horizon!r}")
-        executable = dataclasses.replace(executable, visibility=dataclasses.replace(
-            executable.visibility, below_table_tolerance_rad=math.radians(horizon)))
+                             f"{horizon!r} ({exc})") from None
+        executable = dataclasses.replace(executable, visibility=visibility)
     return dataclasses.replace(base, grasps=grasps, top_k=top_k, gripper=gripper,
                                executable_search=bool(search),
                                registration=registration, executable=executable)
