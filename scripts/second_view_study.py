@@ -44,6 +44,8 @@ def registrability(strategy, D, min_facing: float = 0.1) -> dict:
     the occupied share, and ``reg_weakest`` the smallest eigenvalue ratio of the point-to-plane
     information matrix of those occupied elements (rotations scaled by their RMS radius, as
     :mod:`services.fusion.degeneracy` does): near 0 when the overlap leaves a direction free."""
+    from services.fusion.degeneracy import information_matrix
+
     grid = strategy.grid
     flat, n, _ = strategy.hull()
     occ = grid.occupied[flat]
@@ -59,8 +61,7 @@ def registrability(strategy, D, min_facing: float = 0.1) -> dict:
         p, q = pos[sel], n[sel]
         c = p.mean(axis=0)
         r = max(float(np.sqrt(((p - c) ** 2).sum(axis=1).mean())), 1e-9)
-        J = np.hstack([np.cross(p - c, q) / r, q])
-        w = np.linalg.eigvalsh(J.T @ J)
+        w = np.linalg.eigvalsh(information_matrix(p, q, c, r))
         weakest[m] = w[0] / w[-1] if w[-1] > 0 else 0.0
     return {"reg_occ": n_occ, "reg_unknown": n_unk,
             "reg_share": n_occ / np.maximum(n_occ + n_unk, 1), "reg_weakest": weakest}
