@@ -37,20 +37,18 @@ import nbv_suite  # noqa: E402
 TERMS = ("score", "one", "two", "ig", "overlap", "reg_share", "reg_weakest")
 
 
-def registrability(strategy, D, min_facing: float = 0.1) -> dict:
+def registrability(strategy, D) -> dict:
     """Per candidate direction, what the occupancy grid predicts about registering a scan
     from it: ``reg_occ`` / ``reg_unknown``, the occupied / unknown hull elements it would see
-    facing it (cosine >= ``min_facing``, as ``register()`` keeps model points), ``reg_share``
-    the occupied share, and ``reg_weakest`` the smallest eigenvalue ratio of the point-to-plane
-    information matrix of those occupied elements (rotations scaled by their RMS radius, as
-    :mod:`services.fusion.degeneracy` does): near 0 when the overlap leaves a direction free."""
+    facing it (:meth:`AntipodalStrategy.facing_hull`, as ``register()`` keeps model points),
+    ``reg_share`` the occupied share (:meth:`AntipodalStrategy.registrable`, the factor
+    ``antipodal`` scales its grasp terms by), and ``reg_weakest`` the smallest eigenvalue
+    ratio of the point-to-plane information matrix of those occupied elements (rotations
+    scaled by their RMS radius, as :mod:`services.fusion.degeneracy` does): near 0 when the
+    overlap leaves a direction free."""
     from services.fusion.degeneracy import information_matrix
 
-    grid = strategy.grid
-    flat, n, _ = strategy.hull()
-    occ = grid.occupied[flat]
-    pos = grid.centres[flat] + grid.centre
-    seen = grid.visible(pos, D, grid.front_images(D)) & ((n @ D.T) >= min_facing)
+    pos, n, occ, seen = strategy.facing_hull(D, strategy.grid.front_images(D))
     n_occ = seen[occ].sum(axis=0)
     n_unk = seen[~occ].sum(axis=0)
     weakest = np.zeros(len(D))

@@ -297,6 +297,16 @@ class AntipodalParams:
     rejected_near_deg : float
         A candidate's score is divided by ``1 + n``, ``n`` the views within this angle that
         failed to register (0: off).
+    registrable_share : float
+        The chance that a candidate's scan registers, predicted from the grid: of the hull
+        elements the view would see facing it (cosine >= ``registrable_facing``), the share
+        already occupied (seen), divided by this and capped at 1; the view's grasp terms
+        (not its travel) are scaled by it (0: off). 1/30 is registration's own overlap gate
+        (``RegistrationParams.min_overlap_divisor``: fewer than n/30 pairs is ``distinct``),
+        not a tuned value (docs/results_suite_notes.md, session 6).
+    registrable_facing : float
+        ``RegistrationParams.min_facing``: registration keeps the model points facing the
+        new view at least this much (cosine).
     max_elements : int
         Hull surface voxels used at most (thinned deterministically beyond).
     """
@@ -315,6 +325,8 @@ class AntipodalParams:
     overlap_weight: float = 0.0
     travel_weight: float = 0.02
     rejected_near_deg: float = 25.0
+    registrable_share: float = 1.0 / 30.0
+    registrable_facing: float = 0.1
     max_elements: int = 2000
 
 
@@ -465,6 +477,27 @@ class AntipodalStrategy(_GridStrategy):
         pts = self.grid.centres[flat[occ]] + self.grid.centre
         return self._coverage(pts, n[occ], directions, front).sum(axis=0)
 
+    def facing_hull(self, directions, front):
+        """The hull elements each candidate would see facing it, as registration keeps
+        model points (cosine >= ``registrable_facing``, nothing occupied in front).
+
+        Returns ``(pos, normals, occupied, seen)``: (e, 3) model-frame positions and (e, 3)
+        outward normals of the hull elements, (e,) bool already occupied, (e, m) bool."""
+        flat, n, _ = self.hull()
+        pos = self.grid.centres[flat] + self.grid.centre
+        seen = (self.grid.visible(pos, directions, front)
+                & ((n @ directions.T) >= self.params.registrable_facing))
+        return pos, n, self.grid.occupied[flat], seen
+
+    def registrable(self, directions, front) -> np.ndarray:
+        """(m,) predicted overlap share of each candidate's scan: of the hull elements it
+        would see facing it, the share the model already holds (occupied). Registration
+        pairs a new scan's points with the model's; below its n/30 gate it refuses the scan
+        (``distinct``)."""
+        _, _, occ, seen = self.facing_hull(directions, front)
+        n_occ = seen[occ].sum(axis=0)
+        return n_occ / np.maximum(seen.sum(axis=0), 1)
+
     def _coverage(self, pts, nrm, directions, front):
         """(k, m) how well each candidate would sample each contact (0 when occluded)."""
         g = self._g(nrm @ directions.T)
@@ -507,6 +540,8 @@ class AntipodalStrategy(_GridStrategy):
             ov = self.overlap(D, front)
             if ov.max() > 0:
                 score = score + p.overlap_weight * ov / ov.max()
+        if p.registrable_share > 0:
+            score = score * np.minimum(1.0, self.registrable(D, front) / p.registrable_share)
         score = score - p.travel_weight * travel / np.pi
         return score, one, two, ig
 
