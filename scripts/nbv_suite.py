@@ -130,22 +130,52 @@ def params(cond: dict, criterion: str = "report"):
 
 
 def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
-            criterion: str = "report") -> dict:
+            criterion: str = "report", scanner_seed: int = 0) -> dict:
+    """One (object, condition, strategy) cell: a run from each initial view (``random``:
+    ``random_seeds`` of them each), the scanner's noise and pose errors drawn from
+    ``scanner_seed``."""
     from services.commands.evaluate import evaluate, summarise
 
     loop, perc = params(cond, criterion)
     t0 = time.perf_counter()
     if strategy == "random":
-        docs = [evaluate(make_scanner(src, cond), "random", "all", loop, perc, seed=s,
-                         timings=True) for s in range(random_seeds)]
+        docs = [evaluate(make_scanner(src, cond, scanner_seed), "random", "all", loop, perc,
+                         seed=s, timings=True) for s in range(random_seeds)]
         runs = [r for d in docs for r in d["runs"]]
         doc = {"object": oname, "strategy": "random", "runs": runs,
                "summary": summarise(runs, loop.max_views), "seeds": random_seeds}
     else:
-        doc = evaluate(make_scanner(src, cond), strategy, "all", loop, perc,
+        doc = evaluate(make_scanner(src, cond, scanner_seed), strategy, "all", loop, perc,
                        oracle_budget=cond.get("oracle_budget", 1500), timings=True)
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
+    doc["scanner_seeds"] = [scanner_seed]
     return doc
+
+
+def pool(files: list[str], max_views: int = 12) -> dict:
+    """The suite files of several scanner seeds as one: per (condition, object, strategy)
+    present in every file, the runs of all files together and their summary (a failed run
+    counts as the whole budget, as in each file). A file without ``scanner_seeds`` entries
+    is scanner seed 0 (the suite before the option)."""
+    from services.commands.evaluate import summarise
+
+    docs = [json.loads(Path(f).read_text()) for f in files]
+    out: dict = {}
+    for cname, per_o in docs[0].items():
+        for oname, per_s in per_o.items():
+            for strategy in per_s:
+                entries = [d.get(cname, {}).get(oname, {}).get(strategy) for d in docs]
+                if any(e is None for e in entries):
+                    continue
+                seeds = [s for e in entries for s in e.get("scanner_seeds", [0])]
+                if len(set(seeds)) != len(seeds):
+                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected each "
+                                     f"scanner seed once, got seeds {seeds}")
+                runs = [r for e in entries for r in e["runs"]]
+                out.setdefault(cname, {}).setdefault(oname, {})[strategy] = {
+                    "object": oname, "strategy": strategy, "runs": runs,
+                    "summary": summarise(runs, max_views), "scanner_seeds": seeds}
+    return out
 
 
 def line(cname, oname, strategy, s) -> str:
@@ -171,6 +201,11 @@ def main() -> int:
     ap.add_argument("--conditions", nargs="*", help="default: every condition of the suite")
     ap.add_argument("--strategies", nargs="*", default=list(STRATEGIES))
     ap.add_argument("--random-seeds", type=int, default=3)
+    ap.add_argument("--scanner-seed", type=int, default=0,
+                    help="seed of the scanner's noise and pose errors (the suite: 0)")
+    ap.add_argument("--pool", nargs="*", default=[], metavar="SEED_FILE",
+                    help="write to FILE the suite files of several scanner seeds as one "
+                         "(their runs together, per cell present in all), then print it")
     ap.add_argument("--rerun", action="store_true", help="rerun entries already in FILE")
     ap.add_argument("--from-json", action="store_true", help="only print the table of FILE")
     ap.add_argument("--merge", nargs="*", default=[], metavar="OTHER",
@@ -186,6 +221,9 @@ def main() -> int:
         ap.error(f"--conditions: expected conditions of the {a.criterion} suite "
                  f"({', '.join(suite)}), got {', '.join(bad)}")
     path = Path(a.json)
+    if a.pool:
+        path.write_text(json.dumps(pool(a.pool), indent=1))
+        a.from_json = True
     results = json.loads(path.read_text()) if path.exists() else {}
     for other in a.merge:
         for cname, per_o in json.loads(Path(other).read_text()).items():
@@ -206,7 +244,8 @@ def main() -> int:
                     have = results.get(cname, {}).get(oname, {}).get(strategy)
                     if have is not None and not a.rerun:
                         continue
-                    doc = run_one(src, oname, cond, strategy, a.random_seeds, a.criterion)
+                    doc = run_one(src, oname, cond, strategy, a.random_seeds, a.criterion,
+                                  a.scanner_seed)
                     results.setdefault(cname, {}).setdefault(oname, {})[strategy] = doc
                     path.write_text(json.dumps(results, indent=1))
                     print(line(cname, oname, strategy, doc["summary"])

@@ -184,3 +184,41 @@ def test_same_seed_same_json_every_strategy(block, strategy):
     assert len(t["runs"][0]["decision_ms"]) == t["runs"][0]["n_views"] - (
         1 if t["runs"][0]["success"] or t["runs"][0]["n_views"] == loop.max_views else 0)
     assert json.dumps(_strip_timings(t)) == json.dumps(a)
+
+
+def test_antipodal_discounts_views_unlikely_to_register(block):
+    # issue 11, session 6 (opt-in): a view whose scan would share little with the model
+    # (below registration's n/30 gate) counts for less; the facing cut is registration's.
+    import dataclasses
+
+    from common.params import PerceptionParams, RegistrationParams
+    from services.perception.pipeline import perceive_messages
+    from services.planner.planner import Planner, ScanOutcome
+    from services.planner.strategies import AntipodalParams
+
+    reg, d = RegistrationParams(), AntipodalParams()
+    assert d.registrable_share == 0.0  # off by default (measured: docs/results_suite_notes.md)
+    assert d.registrable_facing == reg.min_facing
+    gate = 1.0 / reg.min_overlap_divisor
+
+    sphere = block.view_sphere
+    scan = block.capture(int(sphere.ids[0]))
+    step, patches, grasps = perceive_messages(None, scan, PerceptionParams(), "t")
+    planner = Planner(sphere, make_strategy("antipodal", LoopParams()), LoopParams())
+    planner.step(ScanOutcome(0, step.report, patches, grasps, cloud=step.state))
+    s = planner.strategy
+    D = sphere.directions
+    front = s.grid.front_images(D)
+    share = s.registrable(D, front)
+    assert share.shape == (len(D),) and ((share >= 0) & (share <= 1)).all()
+    # the view already taken sees what the model holds far more than the opposite one
+    opposite = int(np.argmin(D @ D[0]))
+    assert share[0] > 3 * share[opposite]
+    travel, pairs = s._travel(sphere), s.pairs()
+    off = s._scores(D, travel, pairs)[0]
+    s.params = dataclasses.replace(s.params, registrable_share=gate)
+    on = s._scores(D, travel, pairs)[0]
+    base = off + s.params.travel_weight * travel / np.pi  # the grasp terms alone
+    factor = np.minimum(1.0, share / gate)
+    np.testing.assert_allclose(on, base * factor - s.params.travel_weight * travel / np.pi)
+    assert (factor < 1).any(), "the block's first view leaves no candidate below the gate"

@@ -15,27 +15,23 @@ occupancy grid of the workspace above the table (:mod:`services.planner.occupanc
 carved by every registered scan from its recovered sensor pose; the next view is the
 candidate whose rays would reveal the most unknown volume.
 
-``contact`` -- predicted-contact gain (this project): a good two-finger grasp needs, for a
-seen patch ``i`` (centre ``c``, outward normal ``n``), a partner contact across the object
-on the line ``c - t n`` whose normal is near ``-n``, within the gripper span, and an axis
-near the centre of mass. For every patch, the strategy walks that line through the
-occupancy grid: past the patch's own surface it is inside the object or in its shadow
-(occupied or unknown) until it leaves into free space; the partner lies on that stretch.
-A candidate view ``v`` earns, per patch,
-
-    w_i * max(0, g(d_v . -n_i) - g_seen_i) * (fraction of the stretch visible from v)
-
-where ``w_i`` is the patch's size times how close the best grasp it could make (a perfectly
-opposed partner, ``Q = (1 + Qd) / 2`` about the current centroid) comes to the quality
-threshold, ``g`` rates how well a view samples a surface of normal ``-n_i`` (0 beyond the
-sensor's usable incidence, 1 when facing; patches need about 9 points in a 2.5 mm disc, so
-steep incidence yields none), ``g_seen_i`` is the best rating among the views already taken
-when the stretch's far end is already occupied (seen), and visibility is nothing occupied
-in front along the candidate's rays. The score adds a small share of the normalised
-information gain (coverage raises the centroid estimate's accuracy and the cloud radius
-``m`` of ``Qd``) and subtracts a small travel term (great-circle angle from the current view).
-No object is special-cased; the parameters were set on the block, the stone and the YCB
-foam brick only (docs/results.md).
+``antipodal`` -- antipodal coverage, two views ahead (this project). A two-finger grasp needs
+two opposed contacts, each seen well enough to hold patches. The strategy predicts such pairs
+from what the robot knows: the hull of the non-free region of the occupancy grid (its surface
+voxels, outward normals from the smoothed solid indicator) and the seen patches; from every
+element it walks the inward line ``p - t n`` through the grid to where it leaves into free
+space, where the partner contact lies (an unseen partner is assumed ideally opposed). Each
+pair is weighted by how close its predicted quality (the report's ``Q = (Qf + Qd) / 2``, the
+grasp stage's friction cone and span, about the current centroid) comes to the threshold. A
+candidate view ``v`` samples a contact of normal ``n`` by ``g(d_v . n)`` (0 beyond the
+sensor's usable incidence, 1 when facing) if nothing occupied is in front of it; a pair
+completes with a small chance per newly observed share of its worse-seen side, combined as a
+noisy-or over the pairs: ``P(one view)``, and ``P(this view, then the best second)`` over a
+shortlist. The score is ``(1 - l) P1 + l P2`` plus a share of the normalised information gain
+(opt-in: times the predicted chance that the view's scan registers, ``registrable_share``),
+minus a small travel term; views near one that failed to register are discounted. No
+object is special-cased; the parameters were set on the block, the stone and the YCB foam
+brick only (docs/results_suite.md).
 """
 
 from __future__ import annotations
@@ -298,12 +294,14 @@ class AntipodalParams:
         A candidate's score is divided by ``1 + n``, ``n`` the views within this angle that
         failed to register (0: off).
     registrable_share : float
-        The chance that a candidate's scan registers, predicted from the grid: of the hull
-        elements the view would see facing it (cosine >= ``registrable_facing``), the share
-        already occupied (seen), divided by this and capped at 1; the view's grasp terms
-        (not its travel) are scaled by it (0: off). 1/30 is registration's own overlap gate
-        (``RegistrationParams.min_overlap_divisor``: fewer than n/30 pairs is ``distinct``),
-        not a tuned value (docs/results_suite_notes.md, session 6).
+        Opt-in (0: off, the default). The chance that a candidate's scan registers,
+        predicted from the grid: of the hull elements the view would see facing it (cosine
+        >= ``registrable_facing``), the share already occupied (seen), divided by this and
+        capped at 1; the view's grasp terms (not its travel) are scaled by it. The setting
+        measured is 1/30, registration's own overlap gate (``RegistrationParams.
+        min_overlap_divisor``: fewer than n/30 pairs is ``distinct``): it helps the held-out
+        cans and costs the tuning objects over nine scanner seeds, so it is off
+        (docs/results_suite_notes.md, session 6).
     registrable_facing : float
         ``RegistrationParams.min_facing``: registration keeps the model points facing the
         new view at least this much (cosine).
@@ -325,7 +323,7 @@ class AntipodalParams:
     overlap_weight: float = 0.0
     travel_weight: float = 0.02
     rejected_near_deg: float = 25.0
-    registrable_share: float = 1.0 / 30.0
+    registrable_share: float = 0.0
     registrable_facing: float = 0.1
     max_elements: int = 2000
 
