@@ -146,10 +146,14 @@ def _auc(x, y) -> float:
     return float((r[y].sum() - n1 * (n1 + 1) / 2) / (n1 * n0))
 
 
-def summary(rows: list[dict], gate: tuple[str, float] | None = None) -> None:
+def summary(rows: list[dict], gate: tuple[str, float] | None = None,
+            scale: tuple[str, float] | None = None) -> None:
     """Print the tables of the module docstring; ``gate = (term, tau)``: also how often the
     best-scored candidate among those with ``term >= tau`` (all, if none) completes the grasp,
-    per object (a re-scoring of the recorded rows, not a run of the loop)."""
+    per object; ``scale = (term, tau)``: the same for the best by ``score * min(1, term /
+    tau)`` (``antipodal``'s opt-in ``registrable_share`` is ``scale = ("reg_share", 1/30)``
+    applied before the travel term; the travel term is at most 0.02 here). Both re-score the
+    recorded rows; neither is a run of the loop."""
     rows = [r for r in rows if r["feasible"] is not False]  # what the strategy chooses among
     for cls in ("tuning", "held out"):
         R = [r for r in rows if (r["object"] in nbv_suite.TUNING) == (cls == "tuning")]
@@ -177,17 +181,24 @@ def summary(rows: list[dict], gate: tuple[str, float] | None = None) -> None:
         for t in TERMS:
             hit = np.mean([max(v, key=lambda r: r[t])["success"] for v in groups.values()])
             print(f"  the best by {t} alone completes it in {hit:.2f}")
-        if gate is not None:
-            term, tau = gate
+        for kind, spec in (("gated", gate), ("scaled", scale)):
+            if spec is None:
+                continue
+            term, tau = spec
             per = collections.defaultdict(list)
             for (_, o, _), v in groups.items():
-                for name, pick in (("chosen", [r for r in v if r["chosen"]]),
-                                   ("gated", [r for r in v if r[term] >= tau] or v)):
-                    per[(o, name)].append(max(pick, key=lambda r: r["score"])["success"])
+                per[(o, "chosen")].append(max((r for r in v if r["chosen"]),
+                                              key=lambda r: r["score"])["success"])
+                if kind == "gated":
+                    best = max([r for r in v if r[term] >= tau] or v, key=lambda r: r["score"])
+                else:
+                    best = max(v, key=lambda r: r["score"] * min(1.0, r[term] / tau))
+                per[(o, kind)].append(best["success"])
+            how = (f"the best-scored with {term} >= {tau:g}" if kind == "gated"
+                   else f"the best by score x min(1, {term} / {tau:g})")
             for o in sorted({o for o, _ in per}):
                 print(f"  {o}: the choice completes {sum(per[(o, 'chosen')])} of "
-                      f"{len(per[(o, 'chosen')])}, the best-scored with {term} >= {tau:g} "
-                      f"{sum(per[(o, 'gated')])}")
+                      f"{len(per[(o, 'chosen')])}, {how} {sum(per[(o, kind)])}")
 
 
 def main() -> int:
@@ -202,15 +213,26 @@ def main() -> int:
                     help="only summarise these files (rows of earlier runs)")
     ap.add_argument("--gate", metavar="TERM=TAU",
                     help="also re-score with a gate, e.g. reg_share=0.014 (see summary())")
+    ap.add_argument("--scale", metavar="TERM=TAU",
+                    help="also re-score by score x min(1, TERM / TAU), e.g. "
+                         "reg_share=0.0333 (see summary())")
     a = ap.parse_args()
-    gate = None
-    if a.gate:
-        term, _, tau = a.gate.partition("=")
-        if term not in TERMS or not tau:
-            ap.error(f"--gate: expected TERM=TAU with TERM one of {TERMS}, got {a.gate!r}")
-        gate = (term, float(tau))
+    specs = {}
+    for flag in ("gate", "scale"):
+        text = getattr(a, flag)
+        if text:
+            term, _, tau = text.partition("=")
+            try:
+                value = float(tau)
+            except ValueError:
+                value = None
+            if term not in TERMS or value is None or not value > 0:
+                ap.error(f"--{flag}: expected TERM=TAU with TERM one of {TERMS} and TAU > 0, "
+                         f"got {text!r}")
+            specs[flag] = (term, value)
     if a.summary:
-        summary([r for f in a.summary for r in json.loads(Path(f).read_text())], gate)
+        summary([r for f in a.summary for r in json.loads(Path(f).read_text())],
+                specs.get("gate"), specs.get("scale"))
         return 0
     missing = [o for o in a.objects if o not in nbv_suite.objects()]
     if missing:
@@ -218,7 +240,7 @@ def main() -> int:
     rows = study(a.condition, a.objects)
     if a.json:
         Path(a.json).write_text(json.dumps(rows))
-    summary(rows, gate)
+    summary(rows, specs.get("gate"), specs.get("scale"))
     return 0
 
 

@@ -58,6 +58,37 @@ def test_summary_counts_choices_and_the_gate(study, capsys):
             "reg_share >= 0.1 1") in out
 
 
+def test_summary_rescales_by_a_term(study, capsys):
+    # the can from 1: the best-scored candidate would barely register (share 0.01 of the
+    # 1/30 gate scales 0.9 to 0.27), the runner-up (0.5, well above the gate) wins
+    rows = [_row("YcbPottedMeatCan", 1, 2, 0.9, False, chosen=True, reg_share=0.01),
+            _row("YcbPottedMeatCan", 1, 3, 0.5, True, reg_share=0.2),
+            _row("block", 1, 2, 0.9, True, chosen=True), _row("block", 1, 3, 0.5, False)]
+    study.summary(rows, scale=("reg_share", 1 / 30))
+    out = capsys.readouterr().out
+    assert ("YcbPottedMeatCan: the choice completes 0 of 1, the best by score x "
+            "min(1, reg_share / 0.0333333) 1") in out
+    assert "block: the choice completes 1 of 1, the best by score x min(1, reg_share" in out
+
+
+def test_registrability_share_is_the_strategys(study):
+    # the study's reg_share is the factor antipodal's opt-in registrable_share scales by
+    from common.params import LoopParams
+    from services.planner.planner import make_strategy
+    from services.planner.strategies import Observation
+
+    g = np.linspace(-0.02, 0.02, 41)
+    P = np.array([[x, y, 0.02] for x in g for y in g])
+    strategy = make_strategy("antipodal", LoopParams())
+    d = np.array([0.6, 0.0, 0.8])
+    strategy.observe(Observation(row=0, accepted=True, direction=d, points=P,
+                                 view_dirs=np.tile(d, (len(P), 1)), mu=0.5, max_width_m=0.14))
+    D = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [-0.6, 0.0, 0.8]])
+    front = strategy.grid.front_images(D)
+    np.testing.assert_array_equal(study.registrability(strategy, D)["reg_share"],
+                                  strategy.registrable(D, front))
+
+
 def test_registrability_sees_the_model_from_above_not_from_below(study):
     from common.params import LoopParams
     from services.planner.planner import make_strategy
