@@ -190,6 +190,33 @@ HEADER = ("| condition | object | strategy | runs | success | within 2 | within 
           "| mean travel deg | decision ms |\n|---|---|---|---|---|---|---|---|---|---|")
 
 
+def set_antipodal(ap, items: list[str]) -> None:
+    """``--antipodal-set``: every ``AntipodalParams`` this process builds gets these fields
+    (the strategy is built inside ``evaluate`` from the loop's parameters, so the class is
+    wrapped for this process only; nothing is written anywhere)."""
+    import dataclasses
+    import functools
+    from fractions import Fraction
+
+    import services.planner.strategies as strategies
+
+    defaults = strategies.AntipodalParams()
+    names = {f.name for f in dataclasses.fields(defaults)
+             if isinstance(getattr(defaults, f.name), (int, float))}
+    kw = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        try:
+            kind = type(getattr(defaults, name, 0.0))
+            kw[name] = float(Fraction(value)) if kind is float else kind(value)
+        except (ValueError, ZeroDivisionError):
+            kw[name] = None
+        if name not in names or kw[name] is None:
+            ap.error(f"--antipodal-set: expected NAME=NUMBER with NAME a field of "
+                     f"AntipodalParams, got {item!r}")
+    strategies.AntipodalParams = functools.partial(strategies.AntipodalParams, **kw)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", required=True, metavar="FILE")
@@ -203,6 +230,9 @@ def main() -> int:
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--scanner-seed", type=int, default=0,
                     help="seed of the scanner's noise and pose errors (the suite: 0)")
+    ap.add_argument("--antipodal-set", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="experiments: run antipodal with these AntipodalParams fields "
+                         "changed (numbers or fractions), e.g. registrable_share=1/30")
     ap.add_argument("--pool", nargs="*", default=[], metavar="SEED_FILE",
                     help="write to FILE the suite files of several scanner seeds as one "
                          "(their runs together, per cell present in all), then print it")
@@ -220,6 +250,8 @@ def main() -> int:
     if bad:
         ap.error(f"--conditions: expected conditions of the {a.criterion} suite "
                  f"({', '.join(suite)}), got {', '.join(bad)}")
+    if a.antipodal_set:
+        set_antipodal(ap, a.antipodal_set)
     path = Path(a.json)
     if a.pool:
         path.write_text(json.dumps(pool(a.pool), indent=1))
