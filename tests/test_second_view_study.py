@@ -71,8 +71,9 @@ def test_summary_rescales_by_a_term(study, capsys):
     assert "block: the choice completes 1 of 1, the best by score x min(1, reg_share" in out
 
 
-def test_registrability_share_is_the_strategys(study):
-    # the study's reg_share is the factor antipodal's opt-in registrable_share scales by
+def _patch_seen_from(d):
+    """``antipodal`` after one scan of a flat 40 x 40 mm top face at z = 20 mm from unit
+    direction ``d``."""
     from common.params import LoopParams
     from services.planner.planner import make_strategy
     from services.planner.strategies import Observation
@@ -80,9 +81,15 @@ def test_registrability_share_is_the_strategys(study):
     g = np.linspace(-0.02, 0.02, 41)
     P = np.array([[x, y, 0.02] for x in g for y in g])
     strategy = make_strategy("antipodal", LoopParams())
-    d = np.array([0.6, 0.0, 0.8])
+    d = np.asarray(d, float)
     strategy.observe(Observation(row=0, accepted=True, direction=d, points=P,
                                  view_dirs=np.tile(d, (len(P), 1)), mu=0.5, max_width_m=0.14))
+    return strategy
+
+
+def test_registrability_share_is_the_strategys(study):
+    # the study's reg_share is the factor antipodal's opt-in registrable_share scales by
+    strategy = _patch_seen_from([0.6, 0.0, 0.8])
     D = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [-0.6, 0.0, 0.8]])
     front = strategy.grid.front_images(D)
     np.testing.assert_array_equal(study.registrability(strategy, D)["reg_share"],
@@ -90,17 +97,7 @@ def test_registrability_share_is_the_strategys(study):
 
 
 def test_registrability_sees_the_model_from_above_not_from_below(study):
-    from common.params import LoopParams
-    from services.planner.planner import make_strategy
-    from services.planner.strategies import Observation
-
-    # A flat 40 x 40 mm patch of a top face at z = 20 mm, seen from above.
-    g = np.linspace(-0.02, 0.02, 41)
-    P = np.array([[x, y, 0.02] for x in g for y in g])
-    strategy = make_strategy("antipodal", LoopParams())
-    up = np.array([0.0, 0.0, 1.0])
-    strategy.observe(Observation(row=0, accepted=True, direction=up, points=P,
-                                 view_dirs=np.tile(up, (len(P), 1)), mu=0.5, max_width_m=0.14))
+    strategy = _patch_seen_from([0.0, 0.0, 1.0])
     D = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
     reg = study.registrability(strategy, D)
     assert reg["reg_occ"][0] > 0 and reg["reg_occ"][1] == 0
