@@ -290,7 +290,8 @@ def main() -> int:
                 if strategy in per_s:
                     print(line(cname, oname, strategy, per_s[strategy]["summary"]))
     if a.markdown:
-        Path(a.markdown).write_text("\n".join(markdown(results, a.criterion)) + "\n")
+        head = pooled_head(results, a.pool) if a.pool else None
+        Path(a.markdown).write_text("\n".join(markdown(results, a.criterion, head)) + "\n")
     if a.plot:
         plot(results, a.plot)
     return 0
@@ -430,8 +431,11 @@ initial view is shown but dropped from the headline (its targets are not checked
 """
 
 
-def markdown(results: dict, criterion: str = "executable") -> list[str]:
-    lines = [intro(criterion)]
+def markdown(results: dict, criterion: str = "executable", head: str | None = None
+             ) -> list[str]:
+    """The suite's tables and target checks; ``head`` replaces the suite's introduction and
+    notes (a pooled suite, ``--pool``)."""
+    lines = [intro(criterion) if head is None else head]
     lines += tally(results)
     for cname, per_o in results.items():
         lines += [f"### Condition `{cname}`: {SUITE[cname]['text']}", "", HEADER]
@@ -449,9 +453,24 @@ def markdown(results: dict, criterion: str = "executable") -> list[str]:
                 lines.append(f"- {oname}: " + "; ".join(t))
         lines.append("")
     notes = ROOT / "docs" / _NOTES[criterion]
-    if notes.exists():
+    if head is None and notes.exists():
         lines.append(notes.read_text())
     return lines
+
+
+def pooled_head(results: dict, files: list[str]) -> str:
+    """The introduction of a pooled suite: which scanner seeds, from which files."""
+    seeds = sorted({s for per_o in results.values() for per_s in per_o.values()
+                    for e in per_s.values() for s in e["scanner_seeds"]})
+    names = " ".join(Path(f).name for f in files)
+    return (f"## The suite pooled over scanner seeds {', '.join(map(str, seeds))}\n\n"
+            f"Every cell's runs from the suite files {names} together (each a run of "
+            f"`scripts/nbv_suite.py --scanner-seed S`: the scanner's range noise and the "
+            f"robot's pose errors drawn from seed S, everything else as in the suite); only "
+            f"the cells present in every file. The mean views, success and the targets are "
+            f"over all the runs of a cell; a cell is dropped from the headline if the oracle "
+            f"fails any of its runs. Produced by `scripts/nbv_suite.py --json POOLED.json "
+            f"--pool {names} --markdown FILE.md`.\n")
 
 
 def plot(results: dict, path: str) -> None:

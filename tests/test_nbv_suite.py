@@ -4,6 +4,7 @@ the Done-when checks (pure functions over run summaries; no run is made)."""
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -66,3 +67,29 @@ def test_targets_are_the_issues_figures(suite):
                    ">= 95% within 3": False}
     per_s["antipodal"] = _entry(2.24, within_3=0.95)
     assert all(ok for _, ok, _ in suite.checks(per_s))
+
+
+def _run(n_views, success=True):
+    return {"n_views": n_views, "success": success, "final_quality": None, "travel_deg": 90.0}
+
+
+def test_pool_puts_the_runs_of_several_scanner_seeds_together(suite, tmp_path):
+    a = {"x35": {"block": {"antipodal": {"runs": [_run(2), _run(3)], "scanner_seeds": [0]},
+                           "seed": {"runs": [_run(2)]}},   # before --scanner-seed: seed 0
+                 "stone": {"antipodal": {"runs": [_run(4)], "scanner_seeds": [0]}}}}
+    b = {"x35": {"block": {"antipodal": {"runs": [_run(2), _run(5, success=False)],
+                                         "scanner_seeds": [1]},
+                           "seed": {"runs": [_run(4)], "scanner_seeds": [1]}}}}
+    fa, fb = tmp_path / "a.json", tmp_path / "b.json"
+    fa.write_text(json.dumps(a))
+    fb.write_text(json.dumps(b))
+    pooled = suite.pool([str(fa), str(fb)])
+    assert set(pooled["x35"]) == {"block"}   # the stone is not in every file
+    e = pooled["x35"]["block"]["antipodal"]
+    assert e["scanner_seeds"] == [0, 1] and e["summary"]["runs"] == 4
+    assert e["summary"]["mean_views"] == pytest.approx((2 + 3 + 2 + 12) / 4)  # a failure: 12
+    assert pooled["x35"]["block"]["seed"]["summary"]["mean_views"] == 3.0
+    with pytest.raises(ValueError, match="each scanner seed once"):
+        suite.pool([str(fa), str(fa)])
+    head = suite.pooled_head(pooled, [str(fa), str(fb)])
+    assert "scanner seeds 0, 1" in head and "--pool a.json b.json" in head
