@@ -275,11 +275,6 @@ class AntipodalParams:
     pair_rate : float
         Chance that one fully observed predicted pair (weight 1) yields the grasp; the
         chances combine as a noisy-or, ``P = 1 - prod(1 - rate * w * coverage gain)``.
-    pair_group_m : float
-        Opt-in (0: off, the default): pairs whose two contacts fall in the same cells of this
-        size are one chance, not many (neighbouring hull elements of one facet are the same
-        grasp): the noisy-or runs over the groups, each with its best pair's
-        ``w * coverage gain``, so a large facet no longer outweighs a small one by its area.
     lookahead_weight : float
         ``score = (1 - l) P(one view) + l max_v2 P(this view, then v2)``.
     ig_weight : float
@@ -321,7 +316,6 @@ class AntipodalParams:
     facing_hi: float = 0.9
     normal_sigma_vox: float = 1.0
     pair_rate: float = 0.02
-    pair_group_m: float = 0.0
     shortlist: int = 24
     lookahead_weight: float = 0.5
     ig_weight: float = 0.1
@@ -508,19 +502,6 @@ class AntipodalStrategy(_GridStrategy):
         vis = self.grid.visible(pts, directions, front)
         return g * vis
 
-    def _pair_groups(self, pa, pb):
-        """``(order, starts)`` sorting the pairs by the cells of ``pair_group_m`` their two
-        contacts fall in, and where each group starts; ``(None, None)`` when off."""
-        g = self.params.pair_group_m
-        if not g > 0:
-            return None, None
-        key = np.floor(np.hstack([pa, pb]) / g).astype(np.int64)
-        _, inverse = np.unique(key, axis=0, return_inverse=True)
-        inverse = inverse.ravel()
-        order = np.argsort(inverse, kind="stable")
-        starts = np.flatnonzero(np.r_[True, np.diff(inverse[order]) > 0])
-        return order, starts
-
     def _scores(self, D: np.ndarray, travel: np.ndarray, pairs) -> tuple:
         """``(score, P one view, P two views, gain m^3)``, each (m,), of candidate
         directions ``D`` (m, 3); ``travel`` (m,) radians from the current view."""
@@ -537,13 +518,9 @@ class AntipodalStrategy(_GridStrategy):
             A = np.maximum(oa[:, None], Ga)
             B = np.maximum(ob[:, None], Gb)
             rw = p.pair_rate * w[:, None]
-            order, starts = self._pair_groups(pa, pb)
 
             def p_success(cov):  # noisy-or over the pairs' newly observed share
-                x = rw * np.clip(cov - base[:, None], 0, 1)
-                if starts is not None:  # one chance per group: its best pair
-                    x = np.maximum.reduceat(x[order], starts, axis=0)
-                return 1.0 - np.exp(np.log1p(-x).sum(0))
+                return 1.0 - np.exp(np.log1p(-rw * np.clip(cov - base[:, None], 0, 1)).sum(0))
 
             one = p_success(np.minimum(A, B))
             half = (w[:, None] * (np.maximum(A - oa[:, None], B - ob[:, None]))).sum(axis=0)
