@@ -251,8 +251,9 @@ def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) ->
     lines += [DISCUSSION]
     # Sections measured by other commands, each naming its own: the depth camera (issue 15,
     # `nbv evaluate --sensor`), then scripts/nbv_suite.py --markdown (issue 11): the
-    # executable suite, then the report's
-    for name in ("results_depth.md", "results_suite.md", "results_suite_report.md"):
+    # executable suite, the same pooled over scanner seeds (--pool), then the report's
+    for name in ("results_depth.md", "results_suite.md", "results_suite_pooled.md",
+                 "results_suite_report.md"):
         suite = ROOT / "docs" / name
         if suite.exists():
             lines += [suite.read_text()]
