@@ -113,10 +113,12 @@ def make_scanner(src: str, cond: dict, seed: int = 0):
         up="y" if "bunny" in src else "z"))
 
 
-def params(cond: dict, criterion: str = "report"):
+def params(cond: dict, criterion: str = "report", registration: str = "default"):
+    """``(LoopParams, PerceptionParams)`` of a condition; ``registration`` ``"strict"``:
+    the strict acceptance (``common.params.STRICT_REGISTRATION``, issue 12)."""
     import dataclasses
 
-    from common.params import GraspParams, LoopParams, PerceptionParams
+    from common.params import STRICT_REGISTRATION, GraspParams, LoopParams, PerceptionParams
 
     ch = {}
     if cond["mu"] is not None:
@@ -124,19 +126,22 @@ def params(cond: dict, criterion: str = "report"):
     # report: Q >= the condition's threshold; executable: q_gravity >= its floor (None: the
     # criterion's default) and the weight rule.
     threshold = cond["threshold"] if criterion == "report" else cond.get("q_gravity")
-    return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=12),
-            PerceptionParams(grasps=dataclasses.replace(GraspParams(), **ch),
-                             executable_search=criterion == "executable"))
+    perc = PerceptionParams(grasps=dataclasses.replace(GraspParams(), **ch),
+                            executable_search=criterion == "executable")
+    if registration == "strict":
+        perc = dataclasses.replace(perc, registration=STRICT_REGISTRATION)
+    return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=12), perc)
 
 
 def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
-            criterion: str = "report", scanner_seed: int = 0) -> dict:
+            criterion: str = "report", scanner_seed: int = 0,
+            registration: str = "default") -> dict:
     """One (object, condition, strategy) cell: a run from each initial view (``random``:
     ``random_seeds`` of them each), the scanner's noise and pose errors drawn from
-    ``scanner_seed``."""
+    ``scanner_seed``; ``registration`` as :func:`params`."""
     from services.commands.evaluate import evaluate, summarise
 
-    loop, perc = params(cond, criterion)
+    loop, perc = params(cond, criterion, registration)
     t0 = time.perf_counter()
     if strategy == "random":
         docs = [evaluate(make_scanner(src, cond, scanner_seed), "random", "all", loop, perc,
@@ -230,6 +235,9 @@ def main() -> int:
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--scanner-seed", type=int, default=0,
                     help="seed of the scanner's noise and pose errors (the suite: 0)")
+    ap.add_argument("--registration", choices=("default", "strict"), default="default",
+                    help="the registration's acceptance (strict: issue 12's, "
+                         "common.params.STRICT_REGISTRATION)")
     ap.add_argument("--antipodal-set", nargs="*", default=[], metavar="NAME=VALUE",
                     help="experiments: run antipodal with these AntipodalParams fields "
                          "changed (numbers or fractions), e.g. registrable_share=1/30")
@@ -277,7 +285,7 @@ def main() -> int:
                     if have is not None and not a.rerun:
                         continue
                     doc = run_one(src, oname, cond, strategy, a.random_seeds, a.criterion,
-                                  a.scanner_seed)
+                                  a.scanner_seed, a.registration)
                     results.setdefault(cname, {}).setdefault(oname, {})[strategy] = doc
                     path.write_text(json.dumps(results, indent=1))
                     print(line(cname, oname, strategy, doc["summary"])
