@@ -378,7 +378,9 @@ class RegistrationParams:
 #: fix every direction only barely as ``weak``. On the bunny's 225 registrations it accepts 0
 #: wrong ones instead of 18, and 176 right ones instead of 174; on the stone it rejects early
 #: views that today's rule keeps, so a search there needs more views (nbv evaluate --strategy
-#: seed --criterion report: 5.62 instead of 3.12). Not the default yet: opt in
+#: seed --criterion report: 5.62 instead of 3.12; under the executable criterion issue 11's
+#: suite at five scanner seeds, antipodal: 81.2 summed views over 24 cells instead of 64.9,
+#: docs/registration.md). Not the default: opt in
 #: with ``nbv evaluate --registration strict`` (and ``nbv serve fusion --registration
 #: strict``).
 STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2,
