@@ -298,7 +298,7 @@ def main() -> int:
                 if strategy in per_s:
                     print(line(cname, oname, strategy, per_s[strategy]["summary"]))
     if a.markdown:
-        head = pooled_head(results, a.pool) if a.pool else None
+        head = pooled_head(results, a.pool, a.plot) if a.pool else None
         Path(a.markdown).write_text("\n".join(markdown(results, a.criterion, head)) + "\n")
     if a.plot:
         plot(results, a.plot)
@@ -466,8 +466,9 @@ def markdown(results: dict, criterion: str = "executable", head: str | None = No
     return lines
 
 
-def pooled_head(results: dict, files: list[str]) -> str:
-    """The introduction of a pooled suite: which scanner seeds, from which files."""
+def pooled_head(results: dict, files: list[str], plot: str | None = None) -> str:
+    """The introduction of a pooled suite: which scanner seeds, from which files (and its
+    plot, ``--plot``, linked as ``img/<name>`` beside the markdown under docs/)."""
     seeds = sorted({s for per_o in results.values() for per_s in per_o.values()
                     for e in per_s.values() for s in e["scanner_seeds"]})
     names = " ".join(Path(f).name for f in files)
@@ -478,7 +479,9 @@ def pooled_head(results: dict, files: list[str]) -> str:
             f"the cells present in every file. The mean views, success and the targets are "
             f"over all the runs of a cell; a cell is dropped from the headline if the oracle "
             f"fails any of its runs. Produced by `scripts/nbv_suite.py --json POOLED.json "
-            f"--pool {names} --markdown FILE.md`.\n")
+            f"--pool {names} --markdown FILE.md"
+            + (f" --plot {plot}`.\n\n![mean views per strategy and object, pooled over the "
+               f"scanner seeds](img/{Path(plot).name})\n" if plot else "`.\n"))
 
 
 def plot(results: dict, path: str) -> None:
