@@ -211,12 +211,14 @@ def set_antipodal(ap, items: list[str]) -> None:
     kw = {}
     for item in items:
         name, _, value = item.partition("=")
-        try:
-            kind = type(getattr(defaults, name, 0.0))
-            kw[name] = float(Fraction(value)) if kind is float else kind(value)
-        except (ValueError, ZeroDivisionError):
-            kw[name] = None
-        if name not in names or kw[name] is None:
+        kw[name] = None
+        if name in names:
+            kind = type(getattr(defaults, name))
+            try:
+                kw[name] = float(Fraction(value)) if kind is float else kind(value)
+            except (ValueError, ZeroDivisionError):
+                pass
+        if kw[name] is None:
             ap.error(f"--antipodal-set: expected NAME=NUMBER with NAME a field of "
                      f"AntipodalParams, got {item!r}")
     strategies.AntipodalParams = functools.partial(strategies.AntipodalParams, **kw)

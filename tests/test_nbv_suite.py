@@ -93,3 +93,27 @@ def test_pool_puts_the_runs_of_several_scanner_seeds_together(suite, tmp_path):
         suite.pool([str(fa), str(fa)])
     head = suite.pooled_head(pooled, [str(fa), str(fb)])
     assert "scanner seeds 0, 1" in head and "--pool a.json b.json" in head
+
+
+def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monkeypatch):
+    import argparse
+
+    import services.planner.strategies as strategies
+    from common.params import STRICT_REGISTRATION, LoopParams, RegistrationParams
+    from services.planner.planner import make_strategy
+
+    _, perc = suite.params(suite.SUITE["x35"], "executable", "strict")
+    assert perc.registration == STRICT_REGISTRATION
+    _, perc = suite.params(suite.SUITE["x35"], "executable")
+    assert perc.registration == RegistrationParams()
+    # --antipodal-set wraps AntipodalParams for this process: the strategy the loop builds
+    # carries the override (a fraction is read exactly), the gripper-derived fields stay
+    monkeypatch.setattr(strategies, "AntipodalParams", strategies.AntipodalParams)
+    ap = argparse.ArgumentParser()
+    suite.set_antipodal(ap, ["registrable_share=1/30", "shortlist=12"])
+    s = make_strategy("antipodal", LoopParams(criterion="executable"))
+    assert s.params.registrable_share == 1 / 30 and s.params.shortlist == 12
+    assert s.params.ig_weight == s.params.executable_ig_weight
+    for bad in ("nope=1", "pair_rate=x", "occupancy=1"):
+        with pytest.raises(SystemExit):
+            suite.set_antipodal(ap, [bad])
