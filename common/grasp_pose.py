@@ -14,7 +14,10 @@ Used by ``nbv demo``, ``nbv watch``, the ROS 2 bridge and ``examples/robot_contr
 
 from __future__ import annotations
 
-__all__ = ["gripper_pose", "format_pose", "grasp_json"]
+import threading
+import time
+
+__all__ = ["gripper_pose", "format_pose", "grasp_json", "RunGrasps"]
 
 #: Below this contact distance (metres) a grasp has no closing direction.
 _MIN_WIDTH_M = 1e-9
@@ -79,3 +82,45 @@ def format_pose(grasp) -> str:
 
 def grasp_json(grasp) -> dict | None:
     return None if grasp is None else {**grasp.as_dict(), **gripper_pose(grasp)}
+
+
+class RunGrasps:
+    """The robot side's order of a run's grasps: per run, the best quality shown so far, and
+    whether its final result was handled (``nbv watch``, examples/robot_controller.py).
+
+    The planner publishes each improvement on ``<prefix>/planner/<run>/best`` just before the
+    run's result on ``.../result``; a client's two subscriptions deliver on their own
+    threads, so the last improvement can arrive after the result. :meth:`finish` waits a
+    moment for it, and an improvement arriving after its run's final result is stale:
+    :meth:`improved` returns False and the caller drops it (an arm must not move off the
+    grasp it took)."""
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.changed = threading.Condition(self.lock)
+        self.best: dict[str, float] = {}
+        self.done: set[str] = set()
+
+    def improved(self, run_id: str, quality: float, show=None) -> bool:
+        """An improvement of run ``run_id`` arrived: call ``show()`` (if given) and record it,
+        unless the run has already ended; then return False (stale: drop it). ``show`` runs
+        before the improvement counts, so a :meth:`finish` waiting for it returns only once
+        it has been shown."""
+        with self.lock:
+            if run_id in self.done:
+                return False
+            if show is not None:
+                show()
+            self.best[run_id] = max(self.best.get(run_id, -1.0), quality)
+            self.changed.notify_all()
+            return True
+
+    def finish(self, run_id: str, quality: float | None, grace_s: float = 1.0) -> None:
+        """Wait up to ``grace_s`` for the improvement that carries ``quality``, then mark
+        the run ended."""
+        deadline = time.monotonic() + grace_s
+        with self.lock:
+            while (quality is not None and self.best.get(run_id, -1.0) < quality
+                   and time.monotonic() < deadline):
+                self.changed.wait(max(0.0, deadline - time.monotonic()))
+            self.done.add(run_id)

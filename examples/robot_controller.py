@@ -26,9 +26,8 @@ import queue
 import signal
 import sys
 import threading
-import time
 
-from common.grasp_pose import gripper_pose
+from common.grasp_pose import RunGrasps, gripper_pose
 from common.keys import KeySpace
 from common.messages import Grasp, RunResult
 from common.transport import TransportError, open_session, subscribe
@@ -37,40 +36,6 @@ from common.zenoh_config import add_connection_args, add_wait_router_arg, config
 #: The subscription's thread ("improved") and the main thread (the final result) both print:
 #: one line at a time, or two lines can interleave.
 _OUT = threading.Lock()
-
-
-class _Runs:
-    """Per run: the best quality moved to so far, and whether its final result was handled.
-
-    The best-grasp and result keys are separate subscriptions with their own threads, so the
-    last improvement (published just before the result) can arrive after the result: the
-    main thread waits a moment for it, and an improvement arriving after a run's final
-    result is stale and ignored (the arm must not move off the grasp it took)."""
-
-    def __init__(self):
-        self.lock = threading.Lock()
-        self.changed = threading.Condition(self.lock)
-        self.best: dict[str, float] = {}
-        self.done: set[str] = set()
-
-    def improved(self, run_id: str, quality: float) -> bool:
-        """Record an improvement; False if the run has already ended (drop it)."""
-        with self.lock:
-            if run_id in self.done:
-                return False
-            self.best[run_id] = max(self.best.get(run_id, -1.0), quality)
-            self.changed.notify_all()
-            return True
-
-    def finish(self, run_id: str, quality: float | None, grace_s: float = 1.0) -> None:
-        """Wait up to ``grace_s`` for the improvement that carries ``quality``, then mark
-        the run ended."""
-        deadline = time.monotonic() + grace_s
-        with self.lock:
-            while (quality is not None and self.best.get(run_id, -1.0) < quality
-                   and time.monotonic() < deadline):
-                self.changed.wait(max(0.0, deadline - time.monotonic()))
-            self.done.add(run_id)
 
 
 def say(text: str) -> None:
@@ -102,11 +67,12 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGTERM, signal.default_int_handler)  # SIGTERM stops it like Ctrl-C
     results: queue.Queue = queue.Queue()
-    runs = _Runs()
+    runs = RunGrasps()  # shows a run's last improvement before its final grasp
 
     def on_best(grasp: Grasp, key: str) -> None:
-        if runs.improved(keys.run_of(key) or "?", grasp.quality):
-            move_gripper(grasp, final=False)
+        # an improvement that arrives after its run's final result is stale: not moved to
+        runs.improved(keys.run_of(key) or "?", grasp.quality,
+                      lambda: move_gripper(grasp, final=False))
 
     try:
         with open_session(config_from_args(args), wait_connected_s=10.0,

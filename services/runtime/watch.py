@@ -17,7 +17,7 @@ import sys
 import threading
 import time
 
-from common.grasp_pose import format_pose, grasp_json
+from common.grasp_pose import RunGrasps, format_pose, grasp_json
 
 __all__ = ["add_watch_args", "watch"]
 
@@ -39,24 +39,6 @@ def add_watch_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="one JSON object per line")
 
 
-class _Shown:
-    """The best quality shown per run, and an event set at each improvement."""
-
-    def __init__(self):
-        self.quality: dict[str, float] = {}
-        self.event = threading.Event()
-        self.lock = threading.Lock()
-
-    def improved(self, run_id: str, quality: float) -> None:
-        with self.lock:
-            self.quality[run_id] = max(self.quality.get(run_id, -1.0), quality)
-        self.event.set()
-
-    def best(self, run_id: str) -> float:
-        with self.lock:
-            return self.quality.get(run_id, -1.0)
-
-
 def watch(args: argparse.Namespace) -> int:
     """``nbv watch``: print improved best grasps and final results (see the module doc)."""
     from common.keys import KeySpace
@@ -71,7 +53,7 @@ def watch(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
 
-    shown = _Shown()
+    shown = RunGrasps()
     out = threading.Lock()  # improvements and results print from two threads: whole lines
 
     def show(kind: str, grasp, extra: dict) -> None:
@@ -86,8 +68,9 @@ def watch(args: argparse.Namespace) -> int:
 
     def on_best(grasp, key: str) -> None:
         run_id = keys.run_of(key) or "?"
-        show("improved", grasp, {"run_id": run_id})
-        shown.improved(run_id, grasp.quality)
+        # after the run's final result an improvement is stale: not shown
+        shown.improved(run_id, grasp.quality,
+                       lambda: show("improved", grasp, {"run_id": run_id}))
 
     try:
         return _watch(args, keys, on_best, show, stop, shown)
@@ -98,7 +81,7 @@ def watch(args: argparse.Namespace) -> int:
         return 1
 
 
-def _watch(args, keys, on_best, show, stop, shown: _Shown) -> int:
+def _watch(args, keys, on_best, show, stop, shown: RunGrasps) -> int:
     from common.messages import Grasp, RunResult
     from common.transport import open_session, subscribe
     from common.zenoh_config import config_from_args
@@ -129,14 +112,9 @@ def _watch(args, keys, on_best, show, stop, shown: _Shown) -> int:
                           f"stopping after {finals} run(s)", file=sys.stderr)
                     return 0
                 continue
-            # The best-grasp and result keys are separate subscriptions, each with its own
-            # worker, so the last improvement (published just before the result) may still be
-            # on its way: give it a moment, so that "improved" lines always precede "final".
-            grace = time.monotonic() + 1.0
-            while r.grasp is not None and shown.best(r.run_id) < r.grasp.quality \
-                    and time.monotonic() < grace:
-                shown.event.wait(0.05)
-                shown.event.clear()
+            # the run's last improvement may still be on its way (RunGrasps): "improved"
+            # lines precede "final", and later ones for this run are dropped
+            shown.finish(r.run_id, None if r.grasp is None else r.grasp.quality)
             show("final", r.grasp, {"run_id": r.run_id, "success": r.success,
                                     "reason": r.reason, "views": len(r.views)})
             finals += 1
