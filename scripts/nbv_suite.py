@@ -113,6 +113,10 @@ def make_scanner(src: str, cond: dict, seed: int = 0):
         up="y" if "bunny" in src else "z"))
 
 
+#: Every run's view budget (a failed run counts as this many views).
+MAX_VIEWS = 12
+
+
 def params(cond: dict, criterion: str = "report", registration: str = "default"):
     """``(LoopParams, PerceptionParams)`` of a condition; ``registration`` ``"strict"``:
     the strict acceptance (``common.params.STRICT_REGISTRATION``, issue 12)."""
@@ -130,7 +134,8 @@ def params(cond: dict, criterion: str = "report", registration: str = "default")
                             executable_search=criterion == "executable")
     if registration == "strict":
         perc = dataclasses.replace(perc, registration=STRICT_REGISTRATION)
-    return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=12), perc)
+    return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=MAX_VIEWS),
+            perc)
 
 
 def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
@@ -157,7 +162,7 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
     return doc
 
 
-def pool(files: list[str], max_views: int = 12) -> dict:
+def pool(files: list[str]) -> dict:
     """The suite files of several scanner seeds as one: per (condition, object, strategy)
     present in every file, the runs of all files together and their summary (a failed run
     counts as the whole budget, as in each file). A file without ``scanner_seeds`` entries
@@ -179,7 +184,7 @@ def pool(files: list[str], max_views: int = 12) -> dict:
                 runs = [r for e in entries for r in e["runs"]]
                 out.setdefault(cname, {}).setdefault(oname, {})[strategy] = {
                     "object": oname, "strategy": strategy, "runs": runs,
-                    "summary": summarise(runs, max_views), "scanner_seeds": seeds}
+                    "summary": summarise(runs, MAX_VIEWS), "scanner_seeds": seeds}
     return out
 
 
@@ -507,7 +512,7 @@ def plot(results: dict, path: str) -> None:
                             + ("\n(dropped)" if dropped(results[cname][o]) else "")
                             for o in objs], fontsize=7)
         ax.set_ylabel("mean views")
-        ax.set_ylim(0, 12.5)
+        ax.set_ylim(0, MAX_VIEWS + 0.5)
         ax.set_title(f"{cname}: {SUITE[cname]['text']}", fontsize=8)
     axes[0, 0].legend(fontsize=7, ncol=5)
     fig.tight_layout()
