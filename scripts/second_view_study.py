@@ -37,7 +37,7 @@ import nbv_suite  # noqa: E402
 TERMS = ("score", "one", "two", "ig", "overlap", "reg_share", "reg_weakest")
 
 
-def registrability(strategy, D) -> dict:
+def registrability(strategy, D, front=None) -> dict:
     """Per candidate direction, what the occupancy grid predicts about registering a scan
     from it: ``reg_occ`` / ``reg_unknown``, the occupied / unknown hull elements it would see
     facing it (:meth:`AntipodalStrategy.facing_hull`, as ``register()`` keeps model points),
@@ -45,10 +45,12 @@ def registrability(strategy, D) -> dict:
     ``antipodal`` scales its grasp terms by), and ``reg_weakest`` the smallest eigenvalue
     ratio of the point-to-plane information matrix of those occupied elements (rotations
     scaled by their RMS radius, as :mod:`services.fusion.degeneracy` does): near 0 when the
-    overlap leaves a direction free."""
+    overlap leaves a direction free. ``front``: ``strategy.grid.front_images(D)``, if the
+    caller has them."""
     from services.fusion.degeneracy import information_matrix
 
-    pos, n, occ, seen = strategy.facing_hull(D, strategy.grid.front_images(D))
+    front = strategy.grid.front_images(D) if front is None else front
+    pos, n, occ, seen = strategy.facing_hull(D, front)
     n_occ = seen[occ].sum(axis=0)
     n_unk = seen[~occ].sum(axis=0)
     weakest = np.zeros(len(D))
@@ -99,8 +101,9 @@ def study(cname: str, objects: list[str], initial: str = "all") -> list[dict]:
             feasible = planner._feasible()
             score, one, two, ig = strategy._scores(D, strategy._travel(sphere),
                                                    strategy.pairs())
-            overlap = strategy.overlap(D, strategy.grid.front_images(D))
-            reg = registrability(strategy, D)
+            front = strategy.grid.front_images(D)
+            overlap = strategy.overlap(D, front)
+            reg = registrability(strategy, D, front)
             first = perceive(None, scan0, perc)
             gs0 = grasp_set_message("study", 1, first.state.points.shape[0],
                                     first.patches.centres.shape[0], first.evaluation,
