@@ -93,13 +93,15 @@ class RunGrasps:
     threads, so the last improvement can arrive after the result. :meth:`finish` waits a
     moment for it, and an improvement arriving after its run's final result is stale:
     :meth:`improved` returns False and the caller drops it (an arm must not move off the
-    grasp it took)."""
+    grasp it took). A listener that runs for days keeps only the last ``keep_done`` ended
+    runs (a stale improvement comes milliseconds after its run's result, not runs later)."""
 
-    def __init__(self):
+    def __init__(self, keep_done: int = 4096):
         self.lock = threading.Lock()
         self.changed = threading.Condition(self.lock)
-        self.best: dict[str, float] = {}
-        self.done: set[str] = set()
+        self.best: dict[str, float] = {}  # runs in progress
+        self.done: dict[str, None] = {}  # ended runs, oldest first
+        self.keep_done = int(keep_done)
 
     def improved(self, run_id: str, quality: float, show=None) -> bool:
         """An improvement of run ``run_id`` arrived: call ``show()`` (if given) and record it,
@@ -123,4 +125,7 @@ class RunGrasps:
             while (quality is not None and self.best.get(run_id, -1.0) < quality
                    and time.monotonic() < deadline):
                 self.changed.wait(max(0.0, deadline - time.monotonic()))
-            self.done.add(run_id)
+            self.best.pop(run_id, None)
+            self.done[run_id] = None
+            while len(self.done) > self.keep_done:
+                del self.done[next(iter(self.done))]

@@ -39,3 +39,12 @@ def test_a_run_without_a_grasp_or_its_improvement_does_not_wait_long():
     assert time.monotonic() - t0 < 0.05
     runs.finish("r2", 0.7, grace_s=0.2)  # the improvement never comes: give up after grace
     assert 0.15 < time.monotonic() - t0 < 1.0
+
+
+def test_a_long_listener_keeps_only_the_recent_ended_runs():
+    runs = RunGrasps(keep_done=2)
+    for r in ("r1", "r2", "r3"):
+        runs.improved(r, 0.5)
+        runs.finish(r, 0.5)
+    assert list(runs.done) == ["r2", "r3"] and runs.best == {}
+    assert runs.improved("r3", 0.9) is False  # recent: still recognised as stale
