@@ -398,7 +398,7 @@ def _fuzz_subscriptions(session, errors, rng, T, table) -> None:
     t0 = time.perf_counter()
     recorder = wait_reports(errors, lambda r: r.service == "recorder",
                             sum(v[1] for v in sent.values()), timeout_s=90.0)
-    print(f"\nfuzz: the recorder (nice 10) reported {recorder} after "
+    print(f"\nfuzz: the recorder (drawing at idle priority) reported {recorder} after "
           f"{time.perf_counter() - t0:.1f} s more")
     table.append(("nbv/** (recorder)", sum(len(v[0]) for v in sent.values()),
                   f"recorder: {recorder} ErrorReports (the empty clouds decode: recorded)"))
@@ -469,7 +469,7 @@ def _fuzz_planner_run_keys(session, errors, rng, fusion, table):
 def _every_input_counted_and_reported(session, errors, table, timeout_s: float = 120.0) -> None:
     """After the flood: for every input of every service (its liveliness ``inputs``),
     received = handled + rejected + failed, and the service published one ErrorReport for
-    each rejected or failed one. Waits for the recorder (nice 10) to catch up: its counts
+    each rejected or failed one. Waits for the recorder (drawing at idle priority) to catch up: its counts
     must stop changing and match its reports."""
     deadline = time.monotonic() + timeout_s
     last = None

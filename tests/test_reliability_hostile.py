@@ -94,7 +94,7 @@ def stack(tmp_path_factory):
     args = {"scanner": ["--object", "block", "--seed", str(SEED)],
             "fusion": [], "grasp": [],
             "planner": ["--step-delay", "1.0", "--stage-timeout", "20"],
-            "recorder": ["--out-dir", str(out), "--nice", "0"]}
+            "recorder": ["--out-dir", str(out), "--nice", "0", "--no-idle"]}
     with start_router(ep):
         procs = {n: start_service(n, ep, "--log-level", "WARNING", *a) for n, a in args.items()}
         try:

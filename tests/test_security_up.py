@@ -62,7 +62,7 @@ args = []
 [services.planner]
 args = ["--step-delay", "1.0", "--require", "scanner,fusion,grasp", "--stage-timeout", "20"]
 [services.recorder]
-args = ["--out-dir", "{out_dir}", "--nice", "0"]
+args = ["--out-dir", "{out_dir}", "--nice", "0", "--no-idle"]
 ''')
     return str(path)
 

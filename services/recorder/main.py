@@ -39,7 +39,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -382,6 +382,14 @@ def true_mesh_of(scan: m.Scan):
     return mesh
 
 
+def _own_threads() -> list[int]:
+    """Native ids of this process's threads (Linux ``/proc``; empty elsewhere)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
+
+
 def _timing(rec, stage: str, start: float | None, end: float) -> None:
     from common import rerun_log as rl
 
@@ -391,9 +399,25 @@ def _timing(rec, stage: str, start: float | None, end: float) -> None:
 
 class _KeyedSubscription:
     """Like :func:`common.transport.subscribe`, but the handler also gets the sample's key
-    (a ``RegistrationReport`` names its run only there)."""
+    (a ``RegistrationReport`` names its run only there).
 
-    def __init__(self, ctx: ServiceContext, key_expr: str, handler, capacity: int = 256):
+    Intake and drawing are apart: zenoh's callback only copies the sample's bytes into a
+    queue (well under a millisecond, at the thread priority zenoh started with), and one
+    worker thread decodes and draws. The worker can then run at the lowest CPU priority
+    (``idle``: Linux ``SCHED_IDLE``, it runs when a core would otherwise idle; the Rerun
+    threads it starts inherit it) without ever stalling zenoh's receive threads, so the
+    router never holds a backlog for the recorder and no publisher waits on it. The queue
+    holds at most ``max_bytes``; beyond that the callback waits for the worker (back
+    pressure, as a bounded channel gives), so nothing received is dropped.
+
+    A host whose cores never idle (a fleet's workers) would starve an idle drawing: when more
+    than ``behind_bytes`` wait, the drawing's threads (the worker and the Rerun threads it
+    started) leave ``SCHED_IDLE`` for ``nice`` until the queue is empty again.
+    """
+
+    def __init__(self, ctx: ServiceContext, key_expr: str, handler,
+                 max_bytes: int = 1 << 30, idle: bool = False, nice: int = 0,
+                 behind_bytes: int = 64 << 20):
         import zenoh
 
         from common.transport import new_counts
@@ -401,27 +425,111 @@ class _KeyedSubscription:
         self.ctx, self.handler, self.key_expr = ctx, handler, key_expr
         #: ``received = handled + rejected + failed``, as :class:`common.transport.Subscription`
         self.counts = new_counts()
-        self._sub = ctx.session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity))
-        self._thread = threading.Thread(target=self._run, name=f"sub {key_expr}", daemon=True)
+        self.max_bytes, self.behind_bytes = int(max_bytes), int(behind_bytes)
+        self.idle, self.nice = bool(idle), int(nice)
+        #: Times the drawing left SCHED_IDLE because it fell behind.
+        self.catch_ups = 0
+        self._family: set[int] = set()  # native ids of the drawing's threads, when escalated
+        #: What the worker's priority ended up as (``"idle"``, ``"nice N"``, ``"normal"``).
+        self.priority = "normal"
+        self._queue: deque = deque()
+        self._queued_bytes = 0
+        self._cv = threading.Condition()
+        self._closed = False
+        self._thread = threading.Thread(target=self._run, name=f"rec {key_expr}", daemon=True)
+        self._ready = threading.Event()
         self._thread.start()
+        self._ready.wait(5.0)
+        self._sub = ctx.session.declare_subscriber(key_expr, self._intake)
+        del zenoh
+
+    def _intake(self, sample) -> None:
+        """zenoh's callback: queue the sample's key and bytes, nothing else."""
+        import zenoh
+
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        data = sample.payload.to_bytes()
+        with self._cv:
+            while (self._queued_bytes + len(data) > self.max_bytes and self._queue
+                   and not self._closed):
+                self._cv.wait(0.1)
+            self._queue.append((str(sample.key_expr), data))
+            self._queued_bytes += len(data)
+            self._cv.notify_all()
+
+    def _lower_priority(self) -> None:
+        """This (the worker) thread's priority; threads it starts inherit it (Linux)."""
+        if self.idle and hasattr(os, "SCHED_IDLE"):
+            try:
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+                self.priority = "idle"
+                return
+            except OSError as exc:  # e.g. a container's seccomp profile
+                log.warning("recorder: SCHED_IDLE refused (%s); using nice %d", exc, self.nice)
+        if self.nice:
+            os.nice(self.nice)  # per thread on Linux: this thread and those it starts
+            self.priority = f"nice {self.nice}"
+
+    def _catch_up(self, behind: bool) -> None:
+        """Move the drawing's threads out of ``SCHED_IDLE`` (``behind``) or back into it."""
+        if behind:
+            family = set()
+            for tid in _own_threads():
+                try:
+                    if os.sched_getscheduler(tid) == os.SCHED_IDLE:
+                        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+                        os.setpriority(os.PRIO_PROCESS, tid, self.nice)
+                        family.add(tid)
+                except OSError:  # a thread that ended meanwhile, or a refusal
+                    continue
+            self._family, self.priority = family, f"nice {self.nice} (catching up)"
+            self.catch_ups += 1
+            log.info("recorder: %d bytes waiting to be drawn; drawing at nice %d until the "
+                     "queue is empty", self._queued_bytes, self.nice)
+        else:
+            for tid in self._family:
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                except OSError:
+                    continue
+            self._family, self.priority = set(), "idle"
 
     def _count(self, outcome: str) -> None:
         self.counts[outcome] += 1
         self.counts["received"] += 1
 
-    def _run(self) -> None:
-        import zenoh
+    def _next(self):
+        with self._cv:
+            if self._family and not self._queue:
+                self._catch_up(False)
+            while not self._queue:
+                if self._closed:
+                    return None
+                self._cv.wait()
+            if self.priority == "idle" and self._queued_bytes > self.behind_bytes:
+                self._catch_up(True)
+            key, data = self._queue.popleft()
+            self._queued_bytes -= len(data)
+            self._cv.notify_all()
+            return key, data
 
+    def pending(self) -> int:
+        """Samples received and not yet drawn."""
+        with self._cv:
+            return len(self._queue)
+
+    def _run(self) -> None:
         from common.codec import DecodeError
         from common.transport import decode_sample, publish
 
-        for sample in self._sub.handler:
-            if sample.kind != zenoh.SampleKind.PUT:
-                continue
-            key = str(sample.key_expr)
+        self._lower_priority()
+        self._ready.set()
+        while (item := self._next()) is not None:
+            key, data = item
             msg = None
             try:
-                msg = decode_sample(sample.payload.to_bytes(), None)
+                msg = decode_sample(data, None)
                 self.handler(key, msg)
                 self._count("handled")
                 continue
@@ -442,8 +550,12 @@ class _KeyedSubscription:
             except Exception as exc:  # reporting must never end the loop
                 log.error("could not publish an ErrorReport: %s", exc)
 
-    def close(self, timeout_s: float = 0.5) -> None:
+    def close(self, timeout_s: float = 2.0) -> None:
+        """Stop the intake, draw what was already received (up to ``timeout_s``), stop."""
         self._sub.undeclare()
+        with self._cv:
+            self._closed = True
+            self._cv.notify_all()
         self._thread.join(timeout_s)
 
 
@@ -510,8 +622,13 @@ def add_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--gripper", choices=sorted(GRIPPERS), default=PerceptionParams().gripper.name,
                    help="the gripper drawn at executable grasps (common.params.GRIPPERS; "
                         "%(default)s)")
+    g.add_argument("--idle", action=argparse.BooleanOptionalAction, default=True,
+                   help="draw at the lowest CPU priority (Linux SCHED_IDLE: only when a core "
+                        "would otherwise idle; zenoh's intake keeps its priority); "
+                        "--no-idle: lower it by --nice only (default: idle)")
     g.add_argument("--nice", type=int, default=10, metavar="N",
-                   help="lower the recorder's CPU priority by N (10; 0 keeps it)")
+                   help="with --no-idle (or where SCHED_IDLE is refused), lower the drawing's "
+                        "CPU priority by N (10; 0 keeps it)")
 
 
 def _accepting(port: int) -> bool:
@@ -568,9 +685,6 @@ def _start_web_viewer(ctx: ServiceContext, grpc_port: int, web_port: int) -> str
 def setup(ctx: ServiceContext) -> None:
 
     a = ctx.args
-    if a.nice:
-        # Recording is off the critical path: on a busy host it yields the cores to the loop.
-        os.nice(a.nice)
     if a.serve_web and a.connect_url:
         raise ValueError("--serve-web and --connect-url: expected one of them, got both")
     url = _start_web_viewer(ctx, a.grpc_port, a.web_port) if a.serve_web else a.connect_url
@@ -579,12 +693,15 @@ def setup(ctx: ServiceContext) -> None:
     state = RecorderState(a.out_dir, ctx.keys, spawn=a.spawn, connect_url=url,
                           gripper=GRIPPERS[a.gripper])
     ctx.on_close(state.close_all)
-    sub = _KeyedSubscription(ctx, ctx.keys.everything(), state.handle)
+    # Recording is off the critical path: on a busy host it yields the cores to the loop.
+    sub = _KeyedSubscription(ctx, ctx.keys.everything(), state.handle, idle=a.idle,
+                             nice=a.nice)
     ctx.on_close(sub.close)
     ctx.track(sub)  # its counts in the liveliness info, like every service's inputs
     # Declared after the subscriber: a client that gets an answer knows it is being recorded.
     ctx.serve_json(ctx.keys.recordings(), state.status)
-    ctx.log.info("recording every run under %s", state.out_dir)
+    ctx.log.info("recording every run under %s (drawing at priority %s)", state.out_dir,
+                 sub.priority)
 
 
 main = service_main("recorder", setup, add_args=add_args,
