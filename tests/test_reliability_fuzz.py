@@ -469,8 +469,8 @@ def _fuzz_planner_run_keys(session, errors, rng, fusion, table):
 def _every_input_counted_and_reported(session, errors, table, timeout_s: float = 120.0) -> None:
     """After the flood: for every input of every service (its liveliness ``inputs``),
     received = handled + rejected + failed, and the service published one ErrorReport for
-    each rejected or failed one. Waits for the recorder (drawing at idle priority) to catch up: its counts
-    must stop changing and match its reports."""
+    each rejected or failed one. Waits for the recorder (drawing at idle priority) to catch
+    up: its counts must stop changing and match its reports."""
     deadline = time.monotonic() + timeout_s
     last = None
     while True:
