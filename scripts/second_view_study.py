@@ -34,7 +34,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import nbv_suite  # noqa: E402
 
-TERMS = ("score", "one", "two", "ig", "overlap", "reg_share", "reg_weakest")
+TERMS = ("score", "one", "two", "ig", "overlap", "reg_share", "reg_weakest", "reg_front")
 
 
 def registrability(strategy, D, front=None) -> dict:
@@ -64,7 +64,8 @@ def registrability(strategy, D, front=None) -> dict:
         w = np.linalg.eigvalsh(information_matrix(p, q, c, r))
         weakest[m] = w[0] / w[-1] if w[-1] > 0 else 0.0
     return {"reg_occ": n_occ, "reg_unknown": n_unk,
-            "reg_share": n_occ / np.maximum(n_occ + n_unk, 1), "reg_weakest": weakest}
+            "reg_share": n_occ / np.maximum(n_occ + n_unk, 1), "reg_weakest": weakest,
+            "reg_front": strategy.grid.front_share(D)}
 
 
 def study(cname: str, objects: list[str], initial: str = "all") -> list[dict]:
@@ -175,13 +176,15 @@ def summary(rows: list[dict], gate: tuple[str, float] | None = None,
                 suc = np.mean([R[i]["success"] for i in np.flatnonzero(m)])
                 print(f"  {name}: {int(m.sum())} candidates, register {acc:.2f}, "
                       f"complete the grasp {suc:.2f}")
+        # rows of earlier studies lack the later terms (reg_front: session 7)
+        terms = [t for t in TERMS if all(t in r for r in R)]
         for label in ("accepted", "success"):
             y = [r[label] for r in R]
-            aucs = ", ".join(f"{t} {_auc([r[t] for r in R], y):.2f}" for t in TERMS)
+            aucs = ", ".join(f"{t} {_auc([r[t] for r in R], y):.2f}" for t in terms)
             print(f"  AUC for {'registering' if label == 'accepted' else 'completing'}: {aucs}")
         chosen = [r["success"] for v in groups.values() for r in v if r["chosen"]]
         print(f"  the strategy's choice completes the grasp in {np.mean(chosen):.2f}")
-        for t in TERMS:
+        for t in terms:
             hit = np.mean([max(v, key=lambda r: r[t])["success"] for v in groups.values()])
             print(f"  the best by {t} alone completes it in {hit:.2f}")
         for kind, spec in (("gated", gate), ("scaled", scale)):

@@ -222,3 +222,50 @@ def test_antipodal_discounts_views_unlikely_to_register(block):
     factor = np.minimum(1.0, share / gate)
     np.testing.assert_allclose(on, base * factor - s.params.travel_weight * travel / np.pi)
     assert (factor < 1).any(), "the block's first view leaves no candidate below the gate"
+
+
+def test_front_share_sees_the_held_surface_from_the_side_seen_and_none_from_behind():
+    # issue 11, session 7: what a view would meet first, held surface or never-seen surface
+    d = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    P = _box_seen_from(d)
+    grid = OccupancyGrid.around(P, OccupancyParams(voxel_m=0.003))
+    grid.integrate(P, d)
+    dirs = np.array([d, [0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    share = grid.front_share(dirs)
+    assert share.shape == (4,) and ((share >= 0) & (share <= 1)).all()
+    # the view taken meets mostly the seen top and side; the top view the top (and beside it
+    # the shadow behind the box); the far side only the shadow nobody saw; the flank little
+    assert share[0] > 0.6 and share[1] > 0.4
+    assert share[2] < 0.05
+    assert share[3] < 0.5 * share[1]
+    # nothing non-free in the box: an empty image shares nothing
+    empty = OccupancyGrid.around(P, OccupancyParams(voxel_m=0.003))
+    empty.free[:] = True
+    assert (empty.front_share(dirs) == 0).all()
+
+
+def test_antipodal_scales_the_score_by_the_front_share(block):
+    import dataclasses
+
+    from common.params import PerceptionParams
+    from services.perception.pipeline import perceive_messages
+    from services.planner.planner import Planner, ScanOutcome
+    from services.planner.strategies import AntipodalParams
+
+    assert AntipodalParams().front_share_scale == 0.05  # set: docs/results_suite_notes.md
+    sphere = block.view_sphere
+    scan = block.capture(int(sphere.ids[0]))
+    step, patches, grasps = perceive_messages(None, scan, PerceptionParams(), "t")
+    planner = Planner(sphere, make_strategy("antipodal", LoopParams()), LoopParams())
+    planner.step(ScanOutcome(0, step.report, patches, grasps, cloud=step.state))
+    s = planner.strategy
+    D = sphere.directions
+    travel, pairs = s._travel(sphere), s.pairs()
+    s.params = dataclasses.replace(s.params, front_share_scale=0.0)
+    off = s._scores(D, travel, pairs)[0]
+    s.params = dataclasses.replace(s.params, front_share_scale=0.05)
+    on = s._scores(D, travel, pairs)[0]
+    base = off + s.params.travel_weight * travel / np.pi
+    factor = np.minimum(1.0, s.grid.front_share(D) / 0.05)
+    np.testing.assert_allclose(on, base * factor - s.params.travel_weight * travel / np.pi)
+    assert (factor < 1).any() and (factor == 1).any()

@@ -140,7 +140,7 @@ def test_a_drawing_that_falls_behind_leaves_sched_idle_until_it_has_caught_up():
         handler = Noting(0.0)
         one = len(encode(_report(0)))
         sub = _KeyedSubscription(_ctx(rec), KEY, handler, idle=True, nice=5,
-                                 behind_bytes=3 * one)
+                                 behind_bytes=3 * one, behind_s=60.0)
         try:
             time.sleep(0.3)
             for i in range(10):
@@ -155,5 +155,32 @@ def test_a_drawing_that_falls_behind_leaves_sched_idle_until_it_has_caught_up():
             wait_until(lambda: sub.counts["handled"] == 11, 10.0, what="the 11th drawn")
             assert policies[-1] == os.SCHED_IDLE and sub.priority == "idle"
             assert handler.seen == [f"message {i}" for i in range(11)]
+        finally:
+            sub.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_a_starved_drawing_is_lifted_by_the_watchdog_without_running_first():
+    # A drawing that cannot run (here: held in its handler, as SCHED_IDLE on a busy host
+    # holds it off the cores) is moved out of SCHED_IDLE once a sample has waited behind_s.
+    with router_with_clients(2) as (_, (pub, rec)):
+        handler = _Slow(0.0)
+        sub = _KeyedSubscription(_ctx(rec), KEY, handler, idle=True, nice=5, behind_s=0.3)
+        try:
+            time.sleep(0.3)
+            for i in range(4):
+                publish(pub, f"nbvtest/intake/{i}", _report(i))
+            wait_until(lambda: sub.pending() == 3, 10.0, what="3 samples queued")
+            wait_until(lambda: sub.catch_ups == 1, 5.0, what="the watchdog's catch-up")
+            assert os.sched_getscheduler(sub._thread.native_id) == os.SCHED_OTHER
+            assert os.getpriority(os.PRIO_PROCESS, sub._thread.native_id) == 5
+            assert handler.seen == []  # lifted while the drawing had not run at all
+            handler.release.set()
+            wait_until(lambda: sub.counts["handled"] == 4, 10.0, what="4 samples drawn")
+            wait_until(lambda: sub.priority == "idle", 5.0, what="back to idle")
+            assert handler.seen == [f"message {i}" for i in range(4)]
+            publish(pub, "nbvtest/intake/last", _report(4))
+            wait_until(lambda: sub.counts["handled"] == 5, 10.0, what="the 5th drawn")
+            assert os.sched_getscheduler(sub._thread.native_id) == os.SCHED_IDLE
         finally:
             sub.close()

@@ -107,6 +107,9 @@ def test_registrability_sees_the_model_from_above_not_from_below(study):
     from common.params import RegistrationParams
 
     assert reg["reg_weakest"][0] < RegistrationParams().min_eigen_ratio
+    # the study's front share is the grid's (the term antipodal scales its score by)
+    np.testing.assert_array_equal(reg["reg_front"], strategy.grid.front_share(D))
+    assert reg["reg_front"][0] > reg["reg_front"][1]
 
 
 def test_a_study_row_is_what_taking_that_view_gives(study):

@@ -281,6 +281,49 @@ class OccupancyGrid:
                              cval=-np.inf).reshape(len(D), w * w)
         return img
 
+    def front_share(self, directions) -> np.ndarray:
+        """Per candidate direction, the share of its image of the non-free region (one pixel
+        a voxel, orthographic) whose front-most non-free voxel is occupied: how much of what
+        a scan from there would meet is surface the model already holds (what registration
+        pairs with), against surface nobody has seen. 0 where the image is empty.
+
+        Parameters
+        ----------
+        directions : (m, 3) float64
+            Unit candidate directions (object -> sensor).
+
+        Returns
+        -------
+        (m,) float64 in [0, 1]
+        """
+        D = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+        solid = ~self.free | self.occupied
+        X = self.centres[solid]
+        occ = self.occupied[solid]
+        out = np.zeros(len(D))
+        if len(X) == 0 or len(D) == 0:
+            return out
+        w = 2 * self.half_px + 1
+        E1, E2 = view_basis(D)
+        step = max(1, self.params.chunk_elements // len(X))
+        for a in range(0, len(D), step):
+            b = min(len(D), a + step)
+            S = X @ D[a:b].T
+            U = np.floor(X @ E1[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
+            V = np.floor(X @ E2[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
+            flat = (np.arange(a, b) * (w * w))[None, :] + U * w + V
+            front = np.full((b - a) * w * w, -np.inf)
+            np.maximum.at(front, flat.ravel() - a * w * w, S.ravel())
+            front_occ = np.full((b - a) * w * w, -np.inf)
+            np.maximum.at(front_occ, flat[occ].ravel() - a * w * w, S[occ].ravel())
+            front, front_occ = front.reshape(b - a, -1), front_occ.reshape(b - a, -1)
+            hit = np.isfinite(front)
+            # Carving stops short of a surface: a skin of unknown voxels up to a voxel
+            # thick (sqrt(3) along a diagonal) lies on what the views saw.
+            held = hit & (front_occ >= front - 2.0 * self.voxel_m)
+            out[a:b] = held.sum(axis=1) / np.maximum(hit.sum(axis=1), 1)
+        return out
+
     def gain(self, directions, weighting: str = "unknown", p_free: float = 0.5,
              mask: np.ndarray | None = None, front: np.ndarray | None = None) -> np.ndarray:
         """Unknown volume each candidate view would reveal, m^3.

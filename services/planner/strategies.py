@@ -307,6 +307,14 @@ class AntipodalParams:
         new view at least this much (cosine).
     max_elements : int
         Hull surface voxels used at most (thinned deterministically beyond).
+    front_share_scale : float
+        A candidate's score is scaled by ``min(1, share / this)``, ``share`` the part of its
+        image of the non-free region whose front-most voxel is occupied
+        (:meth:`~services.planner.occupancy.OccupancyGrid.front_share`): a view that would
+        meet only surface nobody has seen shares nothing with the model to register on
+        (``distinct``). 0.05: set on the block, the stone and the foam brick over nine
+        scanner seeds (summed mean views 297.75 -> 294.88; 0.02: 296.12, 0.1 worse at
+        seeds 0-4; docs/results_suite_notes.md, session 7); 0 turns it off.
     """
 
     occupancy: OccupancyParams = field(default_factory=OccupancyParams)
@@ -325,6 +333,7 @@ class AntipodalParams:
     rejected_near_deg: float = 25.0
     registrable_share: float = 0.0
     registrable_facing: float = 0.1
+    front_share_scale: float = 0.05
     max_elements: int = 2000
 
 
@@ -540,6 +549,8 @@ class AntipodalStrategy(_GridStrategy):
                 score = score + p.overlap_weight * ov / ov.max()
         if p.registrable_share > 0:
             score = score * np.minimum(1.0, self.registrable(D, front) / p.registrable_share)
+        if p.front_share_scale > 0:
+            score = score * np.minimum(1.0, self.grid.front_share(D) / p.front_share_scale)
         score = score - p.travel_weight * travel / np.pi
         return score, one, two, ig
 

@@ -410,14 +410,17 @@ class _KeyedSubscription:
     holds at most ``max_bytes``; beyond that the callback waits for the worker (back
     pressure, as a bounded channel gives), so nothing received is dropped.
 
-    A host whose cores never idle (a fleet's workers) would starve an idle drawing: when more
+    A host whose cores never idle (a fleet's workers, a test suite beside other jobs) would
+    starve an idle drawing: when the oldest waiting sample is older than ``behind_s`` or more
     than ``behind_bytes`` wait, the drawing's threads (the worker and the Rerun threads it
-    started) leave ``SCHED_IDLE`` for ``nice`` until the queue is empty again.
+    started) leave ``SCHED_IDLE`` for ``nice`` until the queue is empty again. A watchdog
+    thread at the intake's priority checks every ``behind_s / 4``, so a starved worker is
+    lifted without having to run first.
     """
 
     def __init__(self, ctx: ServiceContext, key_expr: str, handler,
                  max_bytes: int = 1 << 30, idle: bool = False, nice: int = 0,
-                 behind_bytes: int = 64 << 20):
+                 behind_bytes: int = 64 << 20, behind_s: float = 1.0):
         import zenoh
 
         from common.transport import new_counts
@@ -426,6 +429,7 @@ class _KeyedSubscription:
         #: ``received = handled + rejected + failed``, as :class:`common.transport.Subscription`
         self.counts = new_counts()
         self.max_bytes, self.behind_bytes = int(max_bytes), int(behind_bytes)
+        self.behind_s = float(behind_s)
         self.idle, self.nice = bool(idle), int(nice)
         #: Times the drawing left SCHED_IDLE because it fell behind.
         self.catch_ups = 0
@@ -440,6 +444,10 @@ class _KeyedSubscription:
         self._ready = threading.Event()
         self._thread.start()
         self._ready.wait(5.0)
+        self._watchdog = threading.Thread(target=self._watch, name=f"rec watch {key_expr}",
+                                          daemon=True)
+        if self.priority == "idle":
+            self._watchdog.start()
         self._sub = ctx.session.declare_subscriber(key_expr, self._intake)
         del zenoh
 
@@ -454,7 +462,7 @@ class _KeyedSubscription:
             while (self._queued_bytes + len(data) > self.max_bytes and self._queue
                    and not self._closed):
                 self._cv.wait(0.1)
-            self._queue.append((str(sample.key_expr), data))
+            self._queue.append((str(sample.key_expr), data, time.monotonic()))
             self._queued_bytes += len(data)
             self._cv.notify_all()
 
@@ -485,8 +493,8 @@ class _KeyedSubscription:
                     continue
             self._family, self.priority = family, f"nice {self.nice} (catching up)"
             self.catch_ups += 1
-            log.info("recorder: %d bytes waiting to be drawn; drawing at nice %d until the "
-                     "queue is empty", self._queued_bytes, self.nice)
+            log.info("recorder: %d samples (%d bytes) waiting to be drawn; drawing at nice %d "
+                     "until the queue is empty", len(self._queue), self._queued_bytes, self.nice)
         else:
             for tid in self._family:
                 try:
@@ -507,12 +515,27 @@ class _KeyedSubscription:
                 if self._closed:
                     return None
                 self._cv.wait()
-            if self.priority == "idle" and self._queued_bytes > self.behind_bytes:
+            if self._behind():
                 self._catch_up(True)
-            key, data = self._queue.popleft()
+            key, data, _ = self._queue.popleft()
             self._queued_bytes -= len(data)
             self._cv.notify_all()
             return key, data
+
+    def _behind(self) -> bool:
+        """(Under the lock.) The idle drawing has fallen behind."""
+        return bool(self.priority == "idle" and self._queue and (
+            self._queued_bytes > self.behind_bytes
+            or time.monotonic() - self._queue[0][2] > self.behind_s))
+
+    def _watch(self) -> None:
+        while True:
+            with self._cv:
+                if self._closed:
+                    return
+                if self._behind():
+                    self._catch_up(True)
+                self._cv.wait(self.behind_s / 4)
 
     def pending(self) -> int:
         """Samples received and not yet drawn."""
