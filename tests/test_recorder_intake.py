@@ -164,7 +164,19 @@ def test_a_starved_drawing_is_lifted_by_the_watchdog_without_running_first():
     # A drawing that cannot run (here: held in its handler, as SCHED_IDLE on a busy host
     # holds it off the cores) is moved out of SCHED_IDLE once a sample has waited behind_s.
     with router_with_clients(2) as (_, (pub, rec)):
-        handler = _Slow(0.0)
+        started = []
+
+        class Starting(_Slow):
+            """Starts a thread while lifted, as a new recording starts Rerun's threads."""
+
+            def __call__(self, key, msg):
+                super().__call__(key, msg)
+                if len(self.seen) == 2:
+                    t = threading.Thread(target=time.sleep, args=(30,), daemon=True)
+                    t.start()
+                    started.append(t.native_id)
+
+        handler = Starting(0.0)
         sub = _KeyedSubscription(_ctx(rec), KEY, handler, idle=True, nice=5, behind_s=0.3)
         try:
             time.sleep(0.3)
@@ -179,6 +191,8 @@ def test_a_starved_drawing_is_lifted_by_the_watchdog_without_running_first():
             wait_until(lambda: sub.counts["handled"] == 4, 10.0, what="4 samples drawn")
             wait_until(lambda: sub.priority == "idle", 5.0, what="back to idle")
             assert handler.seen == [f"message {i}" for i in range(4)]
+            # the thread the drawing started while lifted went back to idle with it
+            assert os.sched_getscheduler(started[0]) == os.SCHED_IDLE
             publish(pub, "nbvtest/intake/last", _report(4))
             wait_until(lambda: sub.counts["handled"] == 5, 10.0, what="the 5th drawn")
             assert os.sched_getscheduler(sub._thread.native_id) == os.SCHED_IDLE

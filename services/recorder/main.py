@@ -440,6 +440,8 @@ class _KeyedSubscription:
         self._queued_bytes = 0
         self._cv = threading.Condition()
         self._closed = False
+        #: Threads that are not the drawing's: every thread before the worker starts.
+        self._foreign = set(_own_threads())
         self._thread = threading.Thread(target=self._run, name=f"rec {key_expr}", daemon=True)
         self._ready = threading.Event()
         self._thread.start()
@@ -448,6 +450,7 @@ class _KeyedSubscription:
                                           daemon=True)
         if self.priority == "idle":
             self._watchdog.start()
+            self._foreign.add(self._watchdog.native_id)
         self._sub = ctx.session.declare_subscriber(key_expr, self._intake)
         del zenoh
 
@@ -496,9 +499,15 @@ class _KeyedSubscription:
             log.info("recorder: %d samples (%d bytes) waiting to be drawn; drawing at nice %d "
                      "until the queue is empty", len(self._queue), self._queued_bytes, self.nice)
         else:
-            for tid in self._family:
+            # the threads lifted, and those the drawing started meanwhile (they inherited
+            # SCHED_OTHER at this nice value: a new recording's Rerun threads)
+            for tid in _own_threads():
                 try:
-                    os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
+                    if tid in self._family or (
+                            tid not in self._foreign
+                            and os.sched_getscheduler(tid) == os.SCHED_OTHER
+                            and os.getpriority(os.PRIO_PROCESS, tid) == self.nice):
+                        os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
                 except OSError:
                     continue
             self._family, self.priority = set(), "idle"
