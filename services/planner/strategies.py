@@ -27,8 +27,10 @@ candidate view ``v`` samples a contact of normal ``n`` by ``g(d_v . n)`` (0 beyo
 sensor's usable incidence, 1 when facing) if nothing occupied is in front of it; a pair
 completes with a small chance per newly observed share of its worse-seen side, combined as a
 noisy-or over the pairs: ``P(one view)``, and ``P(this view, then the best second)`` over a
-shortlist. The score is ``(1 - l) P1 + l P2`` plus a share of the normalised information gain
-(opt-in: times the predicted chance that the view's scan registers, ``registrable_share``),
+shortlist. The score is ``(1 - l) P1 + l P2`` plus a share of the normalised information gain,
+times ``min(1, front share / 0.05)`` (the part of the view's image of the non-free region the
+model already holds: a view meeting only unseen surface would share nothing to register on;
+opt-in beside it, the predicted chance that the view's scan registers, ``registrable_share``),
 minus a small travel term; views near one that failed to register are discounted. No
 object is special-cased; the parameters were set on the block, the stone and the YCB foam
 brick only (docs/results_suite.md).
@@ -313,8 +315,9 @@ class AntipodalParams:
         (:meth:`~services.planner.occupancy.OccupancyGrid.front_share`): a view that would
         meet only surface nobody has seen shares nothing with the model to register on
         (``distinct``). 0.05: set on the block, the stone and the foam brick over nine
-        scanner seeds (summed mean views 297.75 -> 294.88; 0.02: 296.12, 0.1 worse at
-        seeds 0-4; docs/results_suite_notes.md, session 7); 0 turns it off.
+        scanner seeds (summed mean views 297.75 -> 294.88; 0.02: 296.12; at seeds 0-4
+        0.05: 165.12, 0.1: 166.38, off: 167.50; docs/results_suite_notes.md, session 7);
+        0 turns it off.
     """
 
     occupancy: OccupancyParams = field(default_factory=OccupancyParams)

@@ -421,8 +421,6 @@ class _KeyedSubscription:
     def __init__(self, ctx: ServiceContext, key_expr: str, handler,
                  max_bytes: int = 1 << 30, idle: bool = False, nice: int = 0,
                  behind_bytes: int = 64 << 20, behind_s: float = 1.0):
-        import zenoh
-
         from common.transport import new_counts
 
         self.ctx, self.handler, self.key_expr = ctx, handler, key_expr
@@ -452,7 +450,6 @@ class _KeyedSubscription:
             self._watchdog.start()
             self._foreign.add(self._watchdog.native_id)
         self._sub = ctx.session.declare_subscriber(key_expr, self._intake)
-        del zenoh
 
     def _intake(self, sample) -> None:
         """zenoh's callback: queue the sample's key and bytes, nothing else."""
@@ -660,7 +657,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         "--no-idle: lower it by --nice only (default: idle)")
     g.add_argument("--nice", type=int, default=10, metavar="N",
                    help="with --no-idle (or where SCHED_IDLE is refused), lower the drawing's "
-                        "CPU priority by N (10; 0 keeps it)")
+                        "CPU priority by N; with --idle, the priority an idle drawing that "
+                        "fell behind catches up at (10; 0: normal)")
 
 
 def _accepting(port: int) -> bool:
