@@ -186,14 +186,26 @@ def test_same_seed_same_json_every_strategy(block, strategy):
     assert json.dumps(_strip_timings(t)) == json.dumps(a)
 
 
+def _antipodal_after_the_first_view(scanner):
+    """``antipodal`` after the planner has seen the scanner's view 0 (patches, grasps, cloud)."""
+    from common.params import PerceptionParams
+    from services.perception.pipeline import perceive_messages
+    from services.planner.planner import Planner, ScanOutcome
+
+    sphere = scanner.view_sphere
+    scan = scanner.capture(int(sphere.ids[0]))
+    step, patches, grasps = perceive_messages(None, scan, PerceptionParams(), "t")
+    planner = Planner(sphere, make_strategy("antipodal", LoopParams()), LoopParams())
+    planner.step(ScanOutcome(0, step.report, patches, grasps, cloud=step.state))
+    return planner.strategy
+
+
 def test_antipodal_discounts_views_unlikely_to_register(block):
     # issue 11, session 6 (opt-in): a view whose scan would share little with the model
     # (below registration's n/30 gate) counts for less; the facing cut is registration's.
     import dataclasses
 
-    from common.params import PerceptionParams, RegistrationParams
-    from services.perception.pipeline import perceive_messages
-    from services.planner.planner import Planner, ScanOutcome
+    from common.params import RegistrationParams
     from services.planner.strategies import AntipodalParams
 
     reg, d = RegistrationParams(), AntipodalParams()
@@ -202,11 +214,7 @@ def test_antipodal_discounts_views_unlikely_to_register(block):
     gate = 1.0 / reg.min_overlap_divisor
 
     sphere = block.view_sphere
-    scan = block.capture(int(sphere.ids[0]))
-    step, patches, grasps = perceive_messages(None, scan, PerceptionParams(), "t")
-    planner = Planner(sphere, make_strategy("antipodal", LoopParams()), LoopParams())
-    planner.step(ScanOutcome(0, step.report, patches, grasps, cloud=step.state))
-    s = planner.strategy
+    s = _antipodal_after_the_first_view(block)
     D = sphere.directions
     front = s.grid.front_images(D)
     share = s.registrable(D, front)
@@ -247,18 +255,11 @@ def test_front_share_sees_the_held_surface_from_the_side_seen_and_none_from_behi
 def test_antipodal_scales_the_score_by_the_front_share(block):
     import dataclasses
 
-    from common.params import PerceptionParams
-    from services.perception.pipeline import perceive_messages
-    from services.planner.planner import Planner, ScanOutcome
     from services.planner.strategies import AntipodalParams
 
     assert AntipodalParams().front_share_scale == 0.05  # set: docs/results_suite_notes.md
     sphere = block.view_sphere
-    scan = block.capture(int(sphere.ids[0]))
-    step, patches, grasps = perceive_messages(None, scan, PerceptionParams(), "t")
-    planner = Planner(sphere, make_strategy("antipodal", LoopParams()), LoopParams())
-    planner.step(ScanOutcome(0, step.report, patches, grasps, cloud=step.state))
-    s = planner.strategy
+    s = _antipodal_after_the_first_view(block)
     D = sphere.directions
     travel, pairs = s._travel(sphere), s.pairs()
     s.params = dataclasses.replace(s.params, front_share_scale=0.0)

@@ -247,6 +247,14 @@ class OccupancyGrid:
         return int(newly.sum())
 
     # -- what a candidate view would see ------------------------------------------------
+    def _project(self, X, D, E1, E2) -> tuple[np.ndarray, np.ndarray]:
+        """``(depth, pixel)``, each (k, m), of centred points ``X`` (k, 3) in the orthographic
+        images along ``D`` (m, 3) with image axes ``E1``, ``E2`` (:func:`view_basis`)."""
+        w = 2 * self.half_px + 1
+        U = np.floor(X @ E1.T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
+        V = np.floor(X @ E2.T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
+        return X @ D.T, U * w + V
+
     def front_images(self, directions) -> np.ndarray:
         """Per candidate direction, the depth image of the front-most occupied voxel.
 
@@ -272,10 +280,8 @@ class OccupancyGrid:
         step = max(1, self.params.chunk_elements // max(len(Xo), 1))
         for a in range(0, len(D), step):
             b = min(len(D), a + step)
-            S = Xo @ D[a:b].T
-            U = np.floor(Xo @ E1[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
-            V = np.floor(Xo @ E2[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
-            flat = (np.arange(a, b) * (w * w))[None, :] + U * w + V
+            S, pix = self._project(Xo, D[a:b], E1[a:b], E2[a:b])
+            flat = (np.arange(a, b) * (w * w))[None, :] + pix
             np.maximum.at(img.reshape(-1), flat.ravel(), S.ravel())
         img = maximum_filter(img.reshape(len(D), w, w), size=(1, 3, 3), mode="constant",
                              cval=-np.inf).reshape(len(D), w * w)
@@ -308,14 +314,12 @@ class OccupancyGrid:
         step = max(1, self.params.chunk_elements // len(X))
         for a in range(0, len(D), step):
             b = min(len(D), a + step)
-            S = X @ D[a:b].T
-            U = np.floor(X @ E1[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
-            V = np.floor(X @ E2[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
-            flat = (np.arange(a, b) * (w * w))[None, :] + U * w + V
+            S, pix = self._project(X, D[a:b], E1[a:b], E2[a:b])
+            flat = (np.arange(b - a) * (w * w))[None, :] + pix
             front = np.full((b - a) * w * w, -np.inf)
-            np.maximum.at(front, flat.ravel() - a * w * w, S.ravel())
+            np.maximum.at(front, flat.ravel(), S.ravel())
             front_occ = np.full((b - a) * w * w, -np.inf)
-            np.maximum.at(front_occ, flat[occ].ravel() - a * w * w, S[occ].ravel())
+            np.maximum.at(front_occ, flat[occ].ravel(), S[occ].ravel())
             front, front_occ = front.reshape(b - a, -1), front_occ.reshape(b - a, -1)
             hit = np.isfinite(front)
             # Carving stops short of a surface: a skin of unknown voxels up to a voxel
@@ -359,16 +363,12 @@ class OccupancyGrid:
             return out
         if front is None:
             front = self.front_images(D)
-        w = 2 * self.half_px + 1
         E1, E2 = view_basis(D)
         step = max(1, self.params.chunk_elements // len(Xu))
         vol = self.voxel_m ** 3
         for a in range(0, len(D), step):
             b = min(len(D), a + step)
-            S = Xu @ D[a:b].T
-            U = np.floor(Xu @ E1[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
-            V = np.floor(Xu @ E2[a:b].T / self.voxel_m + 0.5).astype(np.int64) + self.half_px
-            pix = U * w + V
+            S, pix = self._project(Xu, D[a:b], E1[a:b], E2[a:b])
             vis = S > np.take_along_axis(front[a:b].T, pix, axis=0)
             if weighting == "unknown":
                 out[a:b] = vis.sum(axis=0) * vol
