@@ -198,3 +198,27 @@ def test_a_starved_drawing_is_lifted_by_the_watchdog_without_running_first():
             assert os.sched_getscheduler(sub._thread.native_id) == os.SCHED_IDLE
         finally:
             sub.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_going_back_to_idle_leaves_other_threads_alone_at_nice_0():
+    # --nice 0: the lifted drawing still runs at nice 1, so a thread someone else started
+    # meanwhile (nice 0, normal policy) is not taken for one of the drawing's
+    with router_with_clients(2) as (_, (pub, rec)):
+        handler = _Slow(0.0)
+        sub = _KeyedSubscription(_ctx(rec), KEY, handler, idle=True, nice=0, behind_s=0.3)
+        other = threading.Thread(target=time.sleep, args=(30,), daemon=True)
+        other.start()
+        try:
+            time.sleep(0.3)
+            for i in range(3):
+                publish(pub, f"nbvtest/intake/{i}", _report(i))
+            wait_until(lambda: sub.catch_ups == 1, 5.0, what="the watchdog's catch-up")
+            assert os.getpriority(os.PRIO_PROCESS, sub._thread.native_id) == 1
+            handler.release.set()
+            wait_until(lambda: sub.counts["handled"] == 3, 10.0, what="3 samples drawn")
+            wait_until(lambda: sub.priority == "idle", 5.0, what="back to idle")
+            assert os.sched_getscheduler(sub._thread.native_id) == os.SCHED_IDLE
+            assert os.sched_getscheduler(other.native_id) == os.SCHED_OTHER
+        finally:
+            sub.close()

@@ -413,9 +413,9 @@ class _KeyedSubscription:
     A host whose cores never idle (a fleet's workers, a test suite beside other jobs) would
     starve an idle drawing: when the oldest waiting sample is older than ``behind_s`` or more
     than ``behind_bytes`` wait, the drawing's threads (the worker and the Rerun threads it
-    started) leave ``SCHED_IDLE`` for ``nice`` until the queue is empty again. A watchdog
-    thread at the intake's priority checks every ``behind_s / 4``, so a starved worker is
-    lifted without having to run first.
+    started) leave ``SCHED_IDLE`` for ``nice`` (at least 1) until the queue is empty again.
+    A watchdog thread at the intake's priority checks every ``behind_s / 4``, so a starved
+    worker is lifted without having to run first.
     """
 
     def __init__(self, ctx: ServiceContext, key_expr: str, handler,
@@ -429,6 +429,9 @@ class _KeyedSubscription:
         self.max_bytes, self.behind_bytes = int(max_bytes), int(behind_bytes)
         self.behind_s = float(behind_s)
         self.idle, self.nice = bool(idle), int(nice)
+        #: The nice value a lifted drawing runs at: at least 1, so that the threads it starts
+        #: while lifted are told apart from everyone else's (nice 0) when it goes back.
+        self.catch_up_nice = max(1, self.nice)
         #: Times the drawing left SCHED_IDLE because it fell behind.
         self.catch_ups = 0
         self._family: set[int] = set()  # native ids of the drawing's threads, when escalated
@@ -487,14 +490,15 @@ class _KeyedSubscription:
                 try:
                     if os.sched_getscheduler(tid) == os.SCHED_IDLE:
                         os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-                        os.setpriority(os.PRIO_PROCESS, tid, self.nice)
+                        os.setpriority(os.PRIO_PROCESS, tid, self.catch_up_nice)
                         family.add(tid)
                 except OSError:  # a thread that ended meanwhile, or a refusal
                     continue
-            self._family, self.priority = family, f"nice {self.nice} (catching up)"
+            self._family, self.priority = family, f"nice {self.catch_up_nice} (catching up)"
             self.catch_ups += 1
             log.info("recorder: %d samples (%d bytes) waiting to be drawn; drawing at nice %d "
-                     "until the queue is empty", len(self._queue), self._queued_bytes, self.nice)
+                     "until the queue is empty", len(self._queue), self._queued_bytes,
+                     self.catch_up_nice)
         else:
             # the threads lifted, and those the drawing started meanwhile (they inherited
             # SCHED_OTHER at this nice value: a new recording's Rerun threads)
@@ -503,7 +507,7 @@ class _KeyedSubscription:
                     if tid in self._family or (
                             tid not in self._foreign
                             and os.sched_getscheduler(tid) == os.SCHED_OTHER
-                            and os.getpriority(os.PRIO_PROCESS, tid) == self.nice):
+                            and os.getpriority(os.PRIO_PROCESS, tid) == self.catch_up_nice):
                         os.sched_setscheduler(tid, os.SCHED_IDLE, os.sched_param(0))
                 except OSError:
                     continue
@@ -657,8 +661,8 @@ def add_args(parser: argparse.ArgumentParser) -> None:
                         "--no-idle: lower it by --nice only (default: idle)")
     g.add_argument("--nice", type=int, default=10, metavar="N",
                    help="with --no-idle (or where SCHED_IDLE is refused), lower the drawing's "
-                        "CPU priority by N; with --idle, the priority an idle drawing that "
-                        "fell behind catches up at (10; 0: normal)")
+                        "CPU priority by N (0: normal); with --idle, the priority an idle "
+                        "drawing that fell behind catches up at (at least 1) (10)")
 
 
 def _accepting(port: int) -> bool:
