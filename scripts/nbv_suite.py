@@ -305,6 +305,11 @@ def main() -> int:
                 if strategy in per_s:
                     print(line(cname, oname, strategy, per_s[strategy]["summary"]))
     if a.markdown:
+        if not a.pool and any(len(e.get("scanner_seeds", [0])) > 1 for per_o in results.values()
+                              for per_s in per_o.values() for e in per_s.values()):
+            # its own header names the seed files; the single-seed suite's notes are not its
+            ap.error(f"--markdown: {a.json} pools several scanner seeds; write its markdown "
+                     f"with --pool SEED_FILE ... (the files it was pooled from)")
         head = pooled_head(results, a.pool, a.plot) if a.pool else None
         Path(a.markdown).write_text("\n".join(markdown(results, a.criterion, head)) + "\n")
     if a.plot:

@@ -73,7 +73,7 @@ def _run(n_views, success=True):
     return {"n_views": n_views, "success": success, "final_quality": None, "travel_deg": 90.0}
 
 
-def test_pool_puts_the_runs_of_several_scanner_seeds_together(suite, tmp_path):
+def test_pool_puts_the_runs_of_several_scanner_seeds_together(suite, tmp_path, monkeypatch):
     a = {"x35": {"block": {"antipodal": {"runs": [_run(2), _run(3)], "scanner_seeds": [0]},
                            "seed": {"runs": [_run(2)]}},   # before --scanner-seed: seed 0
                  "stone": {"antipodal": {"runs": [_run(4)], "scanner_seeds": [0]}}}}
@@ -93,6 +93,16 @@ def test_pool_puts_the_runs_of_several_scanner_seeds_together(suite, tmp_path):
         suite.pool([str(fa), str(fa)])
     head = suite.pooled_head(pooled, [str(fa), str(fb)])
     assert "scanner seeds 0, 1" in head and "--pool a.json b.json" in head
+    # a pooled file's markdown comes only through --pool (its header), never as a one-seed
+    # suite with that suite's notes
+    fp = tmp_path / "pooled.json"
+    fp.write_text(json.dumps(pooled))
+    md = tmp_path / "pooled.md"
+    monkeypatch.setattr("sys.argv", ["nbv_suite.py", "--json", str(fp), "--from-json",
+                                     "--markdown", str(md)])
+    with pytest.raises(SystemExit):
+        suite.main()
+    assert not md.exists()
 
 
 def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monkeypatch):
