@@ -286,6 +286,12 @@ class RegistrationParams:
         Once the model holds this many views, every accepted scan is followed by a joint
         refinement of all views' poses (pose graph, :mod:`services.fusion.multiview`) and
         the model is fused again from them; 0 turns it off.
+    prior_weight : float
+        ICP with a Gaussian prior on the correction from the declared pose error (the
+        scan's ``pose_sigma_m`` / ``pose_sigma_rad``), counted as this share of a pair's
+        information at one tolerance per sigma (services.fusion.degeneracy.constrained_icp):
+        a weakly constrained direction stays near the nominal pose instead of sliding. 0
+        (the default) turns it off (open3d's ICP where all six directions are kept).
     """
 
     tolerance_factor: float = 1.0
@@ -312,6 +318,7 @@ class RegistrationParams:
     min_weakest_information: float = 0.0
     resolve_seed: int = 0
     multiview_min_views: int = 0
+    prior_weight: float = 0.0
 
     def __post_init__(self):
         if self.normals_method not in NORMALS_METHODS:
@@ -332,6 +339,11 @@ class RegistrationParams:
             raise ValueError(f"RegistrationParams.min_degenerate_fitness: expected a fraction "
                              f"in [0, 1] (0: the rule is off), got "
                              f"{self.min_degenerate_fitness!r}")
+        if not (isinstance(self.prior_weight, (int, float))
+                and not isinstance(self.prior_weight, bool)
+                and math.isfinite(self.prior_weight) and self.prior_weight >= 0):
+            raise ValueError(f"RegistrationParams.prior_weight: expected a finite number >= 0 "
+                             f"(0: no prior), got {self.prior_weight!r}")
         w = self.min_weakest_information
         if not (isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
                 and w >= 0):

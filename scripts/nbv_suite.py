@@ -113,6 +113,9 @@ def make_scanner(src: str, cond: dict, seed: int = 0):
         up="y" if "bunny" in src else "z"))
 
 
+#: ``--registration-set``: RegistrationParams fields every condition's runs get (experiments).
+REGISTRATION_SET: dict = {}
+
 #: Every run's view budget (a failed run counts as this many views).
 MAX_VIEWS = 12
 
@@ -134,6 +137,9 @@ def params(cond: dict, criterion: str = "report", registration: str = "default")
                             executable_search=criterion == "executable")
     if registration == "strict":
         perc = dataclasses.replace(perc, registration=STRICT_REGISTRATION)
+    if REGISTRATION_SET:
+        perc = dataclasses.replace(perc, registration=dataclasses.replace(
+            perc.registration, **REGISTRATION_SET))
     return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=MAX_VIEWS),
             perc)
 
@@ -200,17 +206,12 @@ HEADER = ("| condition | object | strategy | runs | success | within 2 | within 
           "| mean travel deg | decision ms |\n|---|---|---|---|---|---|---|---|---|---|")
 
 
-def set_antipodal(ap, items: list[str]) -> None:
-    """``--antipodal-set``: every ``AntipodalParams`` this process builds gets these fields
-    (the strategy is built inside ``evaluate`` from the loop's parameters, so the class is
-    wrapped for this process only; nothing is written anywhere)."""
+def _numeric_fields(ap, flag: str, defaults, items: list[str]) -> dict:
+    """``NAME=NUMBER`` items as ``{name: value}`` for the numeric fields of the dataclass
+    instance ``defaults`` (fractions allowed for floats); a usage error otherwise."""
     import dataclasses
-    import functools
     from fractions import Fraction
 
-    import services.planner.strategies as strategies
-
-    defaults = strategies.AntipodalParams()
     names = {f.name for f in dataclasses.fields(defaults)
              if isinstance(getattr(defaults, f.name), (int, float))}
     kw = {}
@@ -224,9 +225,31 @@ def set_antipodal(ap, items: list[str]) -> None:
             except (ValueError, ZeroDivisionError):
                 pass
         if kw[name] is None:
-            ap.error(f"--antipodal-set: expected NAME=NUMBER with NAME a field of "
-                     f"AntipodalParams, got {item!r}")
+            ap.error(f"{flag}: expected NAME=NUMBER with NAME a field of "
+                     f"{type(defaults).__name__}, got {item!r}")
+    return kw
+
+
+def set_antipodal(ap, items: list[str]) -> None:
+    """``--antipodal-set``: every ``AntipodalParams`` this process builds gets these fields
+    (the strategy is built inside ``evaluate`` from the loop's parameters, so the class is
+    wrapped for this process only; nothing is written anywhere)."""
+    import functools
+
+    import services.planner.strategies as strategies
+
+    kw = _numeric_fields(ap, "--antipodal-set", strategies.AntipodalParams(), items)
     strategies.AntipodalParams = functools.partial(strategies.AntipodalParams, **kw)
+
+
+def set_registration(ap, items: list[str]) -> None:
+    """``--registration-set``: these ``RegistrationParams`` fields for every run of this
+    process (:data:`REGISTRATION_SET`, read by :func:`params`; on top of ``--registration``).
+    """
+    from common.params import RegistrationParams
+
+    REGISTRATION_SET.update(_numeric_fields(ap, "--registration-set", RegistrationParams(),
+                                            items))
 
 
 def main() -> int:
@@ -248,6 +271,9 @@ def main() -> int:
     ap.add_argument("--antipodal-set", nargs="*", default=[], metavar="NAME=VALUE",
                     help="experiments: run antipodal with these AntipodalParams fields "
                          "changed (numbers or fractions), e.g. registrable_share=1/30")
+    ap.add_argument("--registration-set", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="experiments: run every strategy with these RegistrationParams "
+                         "fields changed (numbers or fractions), e.g. prior_weight=0.01")
     ap.add_argument("--pool", nargs="*", default=[], metavar="SEED_FILE",
                     help="write to FILE the suite files of several scanner seeds as one "
                          "(their runs together, per cell present in all), then print it")
@@ -267,6 +293,8 @@ def main() -> int:
                  f"({', '.join(suite)}), got {', '.join(bad)}")
     if a.antipodal_set:
         set_antipodal(ap, a.antipodal_set)
+    if a.registration_set:
+        set_registration(ap, a.registration_set)
     path = Path(a.json)
     if a.pool:
         path.write_text(json.dumps(pool(a.pool), indent=1))

@@ -68,9 +68,11 @@ def registrability(strategy, D, front=None) -> dict:
             "reg_front": strategy.grid.front_share(D)}
 
 
-def study(cname: str, objects: list[str], initial: str = "all") -> list[dict]:
+def study(cname: str, objects: list[str], initial: str = "all", scanner_seed: int = 0
+          ) -> list[dict]:
     """The rows of every (object, initial view) of condition ``cname``; ``initial`` as
-    ``nbv evaluate --initial`` (``all``: the 8 initial azimuths at elevation 45)."""
+    ``nbv evaluate --initial`` (``all``: the 8 initial azimuths at elevation 45);
+    ``scanner_seed`` the scanner's noise and pose errors (``nbv_suite.py --scanner-seed``)."""
     from services.grasp.stage import grasp_set_message
     from services.perception.pipeline import perceive, perceive_messages
     from services.planner.loop import initial_rows
@@ -86,7 +88,7 @@ def study(cname: str, objects: list[str], initial: str = "all") -> list[dict]:
     available = nbv_suite.objects()
     rows = []
     for o in objects:
-        scanner = nbv_suite.make_scanner(available[o], cond)
+        scanner = nbv_suite.make_scanner(available[o], cond, scanner_seed)
         loop, perc = nbv_suite.params(cond, nbv_suite.criterion_of(cname))
         sphere = scanner.view_sphere
         D = sphere.directions
@@ -125,7 +127,8 @@ def study(cname: str, objects: list[str], initial: str = "all") -> list[dict]:
                                     loop.weight_safety)
                     success = bool(meets_criterion(b, gs, loop))
                 rows.append(dict(
-                    condition=cname, object=o, initial=int(sphere.ids[r0]),
+                    condition=cname, object=o, scanner_seed=int(scanner_seed),
+                    initial=int(sphere.ids[r0]),
                     cand=int(sphere.ids[r]), chosen=bool(r == chosen),
                     feasible=None if feasible is None else bool(feasible[r]),
                     dir=D[r].tolist(), dir0=D[r0].tolist(), score=float(score[r]),
@@ -214,6 +217,8 @@ def main() -> int:
     ap.add_argument("--objects", nargs="*",
                     default=["block", "stone", "YcbFoamBrick", "YcbGelatinBox",
                              "YcbPottedMeatCan", "YcbTomatoSoupCan"])
+    ap.add_argument("--scanner-seed", type=int, default=0,
+                    help="seed of the scanner's noise and pose errors (the suite: 0)")
     ap.add_argument("--json", metavar="FILE", help="write the per-candidate rows here")
     ap.add_argument("--summary", nargs="*", metavar="FILE",
                     help="only summarise these files (rows of earlier runs)")
@@ -243,7 +248,7 @@ def main() -> int:
     missing = [o for o in a.objects if o not in nbv_suite.objects()]
     if missing:
         ap.error(f"--objects: expected names from {sorted(nbv_suite.objects())}, got {missing}")
-    rows = study(a.condition, a.objects)
+    rows = study(a.condition, a.objects, scanner_seed=a.scanner_seed)
     if a.json:
         Path(a.json).write_text(json.dumps(rows))
     summary(rows, specs.get("gate"), specs.get("scale"))

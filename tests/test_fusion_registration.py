@@ -273,7 +273,8 @@ def test_schedule_and_tolerance():
 
 @pytest.mark.parametrize("bad", [dict(method="icp"), dict(max_sigma=0.0), dict(n_stages=0),
                                  dict(tolerance_m=-1.0), dict(min_constrained=7),
-                                 dict(min_eigen_ratio=float("nan"))])
+                                 dict(min_eigen_ratio=float("nan")), dict(prior_weight=-0.01),
+                                 dict(prior_weight=float("inf"))])
 def test_bad_params_are_refused(bad):
     with pytest.raises(ValueError, match="RegistrationParams"):
         RegistrationParams(**bad)
@@ -316,3 +317,41 @@ def test_pose_inverse_is_consistent_with_correction():
     assert result.accepted, result.reason
     err_mm, err_deg = pose_errors(scan_sensor, result.T_correction @ T_nominal, T_true)
     assert err_mm < 0.02 and err_deg < 0.03
+
+
+def test_a_negligible_pose_prior_solves_as_open3d_does():
+    # prior_weight > 0 moves the six-direction solve from open3d's ICP to the Gauss-Newton
+    # solver; with a vanishing prior both land on the same pose.
+    Q = _surface(0.04)
+    P = _surface(0.03, shift_m=SPACING / 2)
+    E = make_T(Rotation.from_rotvec(np.radians(1.0) * np.array([1, 2, 3]) / np.sqrt(14))
+               .as_matrix(), [1.5e-3, -1e-3, 0.8e-3])
+    NQ = estimate_normals(Q, 3 * SPACING, towards=UP)
+    args = (transform_points(E, P), Q, NQ)
+    kw = dict(pose_sigma_m=1e-3, pose_sigma_rad=np.radians(0.6), spacing_m=SPACING,
+              view_direction=UP)
+    a = register(*args, RegistrationParams(), **kw)
+    b = register(*args, RegistrationParams(prior_weight=1e-9), **kw)
+    assert a.accepted and b.accepted, (a.reason, b.reason)
+    mm, deg = pose_errors(P, b.T_correction @ E, a.T_correction @ E)
+    assert mm < 0.01 and deg < 0.01
+
+
+def test_the_pose_prior_holds_a_sliding_rotation_near_the_nominal_pose():
+    # The pebble's view 4 onto view 9 (scanner seed 0, 2 mm / 1 deg pose error): without a
+    # prior ICP turns the scan ~9 deg along the smooth surface, past the 1 deg it was off;
+    # the declared error as a prior keeps it within a few degrees (docs/registration.md).
+    from services.fusion.fusion import fuse_scan
+    from services.scanner.scanner import Scanner
+
+    scanner = Scanner("stone", pose_sigma_m=2e-3, pose_sigma_deg=1.0, seed=0)
+    first, second = scanner.capture(9), scanner.capture(4)
+    errors = {}
+    for w in (0.0, 0.01):
+        params = RegistrationParams(prior_weight=w)
+        state, _ = fuse_scan(None, first, params)
+        _, report = fuse_scan(state, second, params)
+        assert report.accepted, report.reason
+        errors[w] = report.pose_error_deg
+    assert errors[0.0] > 7.0
+    assert errors[0.01] < 0.5 * errors[0.0]

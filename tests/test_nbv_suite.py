@@ -127,3 +127,24 @@ def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monke
     for bad in ("nope=1", "pair_rate=x", "occupancy=1"):
         with pytest.raises(SystemExit):
             suite.set_antipodal(ap, [bad])
+
+
+def test_registration_overrides_reach_every_condition(suite, monkeypatch):
+    import argparse
+
+    from common.params import STRICT_REGISTRATION
+
+    monkeypatch.setattr(suite, "REGISTRATION_SET", {})
+    ap = argparse.ArgumentParser()
+    suite.set_registration(ap, ["prior_weight=1/100", "max_iterations=20"])
+    for cname in suite.SUITE:
+        _, perc = suite.params(suite.SUITE[cname], "executable")
+        assert perc.registration.prior_weight == 0.01
+        assert perc.registration.max_iterations == 20
+    # on top of --registration strict: the strict fields stay
+    _, perc = suite.params(suite.SUITE["x35"], "executable", "strict")
+    assert perc.registration.resolve_starts == STRICT_REGISTRATION.resolve_starts
+    assert perc.registration.prior_weight == 0.01
+    for bad in ("nope=1", "prior_weight=x", "normals_method=1"):
+        with pytest.raises(SystemExit):
+            suite.set_registration(ap, [bad])

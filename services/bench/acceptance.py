@@ -178,11 +178,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--registration", choices=("default", "strict"), default="strict",
                         help="the acceptance rule: the default RegistrationParams or "
                              "common.params.STRICT_REGISTRATION (strict)")
+    parser.add_argument("--prior-weight", type=float, default=None, metavar="W",
+                        help="RegistrationParams.prior_weight on top of --registration "
+                             "(ICP with the declared pose error as a prior; 0: off)")
     args = parser.parse_args(argv)
+    import dataclasses
+
     from common.params import STRICT_REGISTRATION, RegistrationParams
 
     params = STRICT_REGISTRATION if args.registration == "strict" else RegistrationParams()
-    print(f"registration: {args.registration}")
+    if args.prior_weight is not None:
+        params = dataclasses.replace(params, prior_weight=args.prior_weight)
+    print(f"registration: {args.registration}, prior_weight {params.prior_weight:g}")
     trials = bunny_trials(range(args.seeds), params)
     _print("bunny, 45 pairs", trials)
     if args.builtin:

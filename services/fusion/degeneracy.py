@@ -126,7 +126,8 @@ def _gauss_newton_step(x, q, n, c, radius, method):
     return np.einsum("nij,nik->jk", J, J), np.einsum("nij,ni->j", J, x - q)
 
 
-def constrained_icp(P, Q, normals, stages, basis, centre0, radius, tol, params, strides):
+def constrained_icp(P, Q, normals, stages, basis, centre0, radius, tol, params, strides,
+                    prior=None):
     """Gauss-Newton ICP whose every update lies in ``span(basis)`` (solution remapping).
 
     ``basis`` (6, k) spans the constrained directions in the coordinates of
@@ -134,6 +135,10 @@ def constrained_icp(P, Q, normals, stages, basis, centre0, radius, tol, params, 
     stages use every ``strides = (sp, sq)``-th scan and model point. Returns the correction
     and a KD-tree of ``Q``. ``params`` is a
     :class:`~common.params.RegistrationParams` (``max_iterations``, ``method``).
+    ``prior`` (6,), optional: the diagonal information, per pair, of a Gaussian prior on the
+    correction in those coordinates (``(H + n diag(prior)) delta = -(g + n diag(prior) x)``
+    with ``x`` the correction so far and ``n`` the pairs): the nominal pose's own error
+    model, which holds the pose where the pairs constrain it only weakly.
     """
     T = np.eye(4)
     sp, sq = strides
@@ -157,6 +162,11 @@ def constrained_icp(P, Q, normals, stages, basis, centre0, radius, tol, params, 
             before = now
             c = transform_points(T, centre0[None])[0]
             H, g = _gauss_newton_step(X[ok], Qs[j[ok]], Ns[j[ok]], c, radius, params.method)
+            if prior is not None:
+                L = np.diag(int(ok.sum()) * np.asarray(prior, dtype=np.float64))
+                x = np.concatenate([Rotation.from_matrix(T[:3, :3]).as_rotvec() * radius,
+                                    c - centre0])
+                H, g = H + L, g + L @ x
             # lstsq, not solve: a coarse stage's few pairs may not fix every kept direction
             delta = basis @ -np.linalg.lstsq(basis.T @ H @ basis, basis.T @ g, rcond=None)[0]
             # Trust region: the pairs say nothing about poses beyond their own reach.

@@ -486,11 +486,26 @@ def _solve(pb: _Problem, basis, centre0, radius) -> tuple[np.ndarray, np.ndarray
     All six directions: open3d ICP. Fewer: degeneracy-aware Gauss-Newton ICP
     (:func:`~services.fusion.degeneracy.constrained_icp`) about ``centre0``.
     """
-    if basis.shape[1] == 6:
+    prior = _prior(pb, radius)
+    if basis.shape[1] == 6 and prior is None:
         return _icp_open3d(pb.coarse, pb.full, pb.stages, pb.params)
     T, tree = constrained_icp(pb.P, pb.Q, pb.normals, pb.stages, basis, centre0, radius,
-                              pb.tol, pb.params, pb.strides)
+                              pb.tol, pb.params, pb.strides, prior=prior)
     return T, pairs_at(T, pb.P, tree, pb.tol)
+
+
+def _prior(pb: _Problem, radius: float) -> np.ndarray | None:
+    """Per-pair information of the pose prior (``RegistrationParams.prior_weight``) in the
+    solver's coordinates (``radius`` x rotation vector, translation), from the declared pose
+    error: ``prior_weight * tol^2 / sigma^2`` with sigma ``pose_sigma_rad * radius`` for the
+    rotations and ``pose_sigma_m + pose_sigma_rad * |centroid|`` (as the kinematic bound)
+    for the translations. ``None``: no prior (off, or a declared exact pose)."""
+    w = pb.params.prior_weight
+    s_rot = pb.pose_sigma_rad * radius
+    s_t = pb.pose_sigma_m + pb.pose_sigma_rad * float(np.linalg.norm(pb.centroid))
+    if w <= 0 or s_rot <= 0 or s_t <= 0:
+        return None
+    return w * pb.tol ** 2 * np.array([1 / s_rot ** 2] * 3 + [1 / s_t ** 2] * 3)
 
 
 def _correction(pb: _Problem, T, cond: Conditioning) -> tuple[float, float, bool, str]:
