@@ -483,8 +483,9 @@ def _first_look(pb: _Problem) -> Conditioning:
 def _solve(pb: _Problem, basis, centre0, radius) -> tuple[np.ndarray, np.ndarray]:
     """Register from the nominal pose moving only in ``span(basis)``: (T, pairs).
 
-    All six directions: open3d ICP. Fewer: degeneracy-aware Gauss-Newton ICP
-    (:func:`~services.fusion.degeneracy.constrained_icp`) about ``centre0``.
+    All six directions: open3d ICP. Fewer, or with the pose prior (``prior_weight``):
+    degeneracy-aware Gauss-Newton ICP (:func:`~services.fusion.degeneracy.constrained_icp`)
+    about ``centre0``.
     """
     prior = _prior(pb, radius)
     if basis.shape[1] == 6 and prior is None:
