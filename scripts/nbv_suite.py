@@ -115,6 +115,19 @@ def make_scanner(src: str, cond: dict, seed: int = 0):
 
 #: ``--registration-set``: RegistrationParams fields every condition's runs get (experiments).
 REGISTRATION_SET: dict = {}
+#: ``--antipodal-set``'s fields, recorded beside each run like the registration's.
+ANTIPODAL_SET: dict = {}
+
+
+def overrides() -> dict:
+    """The experiment flags in force (``{}`` for the suite itself), as a suite entry records
+    them under ``"overrides"``."""
+    out = {}
+    if ANTIPODAL_SET:
+        out["antipodal"] = dict(ANTIPODAL_SET)
+    if REGISTRATION_SET:
+        out["registration"] = dict(REGISTRATION_SET)
+    return out
 
 #: Every run's view budget (a failed run counts as this many views).
 MAX_VIEWS = 12
@@ -165,6 +178,8 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
                        oracle_budget=cond.get("oracle_budget", 1500), timings=True)
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
     doc["scanner_seeds"] = [scanner_seed]
+    if overrides():
+        doc["overrides"] = overrides()
     return doc
 
 
@@ -183,6 +198,11 @@ def pool(files: list[str]) -> dict:
                 entries = [d.get(cname, {}).get(oname, {}).get(strategy) for d in docs]
                 if any(e is None for e in entries):
                     continue
+                if len({json.dumps(e.get("overrides", {}), sort_keys=True)
+                        for e in entries}) > 1:
+                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected the same "
+                                     f"experiment flags in every file, got "
+                                     f"{[e.get('overrides', {}) for e in entries]}")
                 seeds = [s for e in entries for s in e.get("scanner_seeds", [0])]
                 if len(set(seeds)) != len(seeds):
                     raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected each "
@@ -190,7 +210,9 @@ def pool(files: list[str]) -> dict:
                 runs = [r for e in entries for r in e["runs"]]
                 out.setdefault(cname, {}).setdefault(oname, {})[strategy] = {
                     "object": oname, "strategy": strategy, "runs": runs,
-                    "summary": summarise(runs, MAX_VIEWS), "scanner_seeds": seeds}
+                    "summary": summarise(runs, MAX_VIEWS), "scanner_seeds": seeds,
+                    **({"overrides": entries[0]["overrides"]} if "overrides" in entries[0]
+                       else {})}
     return out
 
 
@@ -239,6 +261,7 @@ def set_antipodal(ap, items: list[str]) -> None:
     import services.planner.strategies as strategies
 
     kw = _numeric_fields(ap, "--antipodal-set", strategies.AntipodalParams(), items)
+    ANTIPODAL_SET.update(kw)
     strategies.AntipodalParams = functools.partial(strategies.AntipodalParams, **kw)
 
 

@@ -119,11 +119,13 @@ def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monke
     # --antipodal-set wraps AntipodalParams for this process: the strategy the loop builds
     # carries the override (a fraction is read exactly), the gripper-derived fields stay
     monkeypatch.setattr(strategies, "AntipodalParams", strategies.AntipodalParams)
+    monkeypatch.setattr(suite, "ANTIPODAL_SET", {})
     ap = argparse.ArgumentParser()
     suite.set_antipodal(ap, ["registrable_share=1/30", "shortlist=12"])
     s = make_strategy("antipodal", LoopParams(criterion="executable"))
     assert s.params.registrable_share == 1 / 30 and s.params.shortlist == 12
     assert s.params.ig_weight == s.params.executable_ig_weight
+    assert suite.overrides() == {"antipodal": {"registrable_share": 1 / 30, "shortlist": 12}}
     for bad in ("nope=1", "pair_rate=x", "occupancy=1"):
         with pytest.raises(SystemExit):
             suite.set_antipodal(ap, [bad])
@@ -135,6 +137,7 @@ def test_registration_overrides_reach_every_condition(suite, monkeypatch):
     from common.params import STRICT_REGISTRATION
 
     monkeypatch.setattr(suite, "REGISTRATION_SET", {})
+    monkeypatch.setattr(suite, "ANTIPODAL_SET", {})
     ap = argparse.ArgumentParser()
     suite.set_registration(ap, ["prior_weight=1/100", "max_iterations=20"])
     for cname in suite.SUITE:
@@ -148,3 +151,21 @@ def test_registration_overrides_reach_every_condition(suite, monkeypatch):
     for bad in ("nope=1", "prior_weight=x", "normals_method=1"):
         with pytest.raises(SystemExit):
             suite.set_registration(ap, [bad])
+    assert suite.overrides() == {"registration": {"prior_weight": 0.01, "max_iterations": 20}}
+
+
+def test_pool_refuses_runs_made_with_other_experiment_flags(suite, tmp_path):
+    flagged = {"registration": {"prior_weight": 0.01}}
+    a = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [0]}}}}
+    b = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [1],
+                                         "overrides": flagged}}}}
+    c = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [2],
+                                         "overrides": flagged}}}}
+    files = []
+    for name, doc in (("a", a), ("b", b), ("c", c)):
+        files.append(tmp_path / f"{name}.json")
+        files[-1].write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match="same experiment flags"):
+        suite.pool([str(files[0]), str(files[1])])
+    pooled = suite.pool([str(files[1]), str(files[2])])
+    assert pooled["x35"]["block"]["antipodal"]["overrides"] == flagged
