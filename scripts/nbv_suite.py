@@ -178,8 +178,9 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
                        oracle_budget=cond.get("oracle_budget", 1500), timings=True)
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
     doc["scanner_seeds"] = [scanner_seed]
-    if overrides():
-        doc["overrides"] = overrides()
+    flags = overrides()
+    if flags:
+        doc["overrides"] = flags
     return doc
 
 
