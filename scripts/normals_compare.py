@@ -13,7 +13,7 @@ with ``--acceptance`` runs the strict acceptance benchmark
 small_gicp is not a dependency of the project (it was measured and not adopted, see
 docs/registration.md, "Normals"); ``pip install small_gicp==1.0.1`` to include it.
 
-    python scripts/normals_compare.py [--repeats 11] [--acceptance]
+    python scripts/normals_compare.py [--repeats 11] [--bunny-thinning grid|voxel] [--acceptance]
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ def candidates() -> dict:
     return found
 
 
-def timing(repeats: int) -> None:
+def timing(repeats: int, thinning: str = "grid") -> None:
     from common.params import RegistrationParams
     from services.bench.fusion import bunny_case
 
@@ -77,7 +77,7 @@ def timing(repeats: int) -> None:
     print(f"\n| bunny scan | points | method | ms (median of {repeats}) | angle to legacy: "
           f"median / p99 / max deg |\n|---|---|---|---|---|")
     for n in (15_000, 40_000):
-        case = bunny_case(n)
+        case = bunny_case(n, thinning=thinning)
         P, radius = case.scan_points, p.normal_radius_factor * case.scan.spacing_m
         reference = legacy(P, radius, p.normal_max_nn)
         for name, fn in candidates().items():
@@ -108,8 +108,11 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=11)
     parser.add_argument("--acceptance", action="store_true",
                         help="also the strict acceptance benchmark with each (~90 s each)")
+    parser.add_argument("--bunny-thinning", choices=("grid", "voxel"), default="grid",
+                        help="how bun045 is thinned to 15k points (services.bench.fusion."
+                             "bunny_case; voxel: the figures before session 9)")
     args = parser.parse_args(argv)
-    timing(args.repeats)
+    timing(args.repeats, args.bunny_thinning)
     if args.acceptance:
         acceptance()
     return 0

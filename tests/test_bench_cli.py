@@ -35,3 +35,20 @@ def _check_step_row(row):
     assert row["step_ms"] > 0 and row["open3d_ms"] > 0 and row["target_ms"] == 40.0
     assert row["step_error_mm"] < 0.05 and row["open3d_error_mm"] < 0.05
     assert row["step_error_deg"] < 0.01 and row["open3d_error_deg"] < 0.01
+
+
+def test_registration_step_on_the_bunny_thinned_either_way(data_dir):
+    # the bunny's 15k clouds as the scanner resamples a real scan (grid, the default) or as
+    # open3d's voxel thinning gives them (the figures before session 9): different clouds,
+    # both registered to within a tenth of a millimetre of the pose file
+    from services.bench.fusion import bench_step_vs_open3d
+
+    sizes = {}
+    for thinning in ("grid", "voxel"):
+        rows = bench_step_vs_open3d(sizes=(15_000,), sources=("bunny",), repeats=1,
+                                    thinning=thinning)
+        assert [r["normals_method"] for r in rows] == ["legacy", "tensor"]
+        for row in rows:
+            assert row["rule"] == "accepted" and row["step_error_mm"] < 0.1
+        sizes[thinning] = rows[0]["n_points"]
+    assert sizes["grid"] != sizes["voxel"] and all(abs(n - 15_000) < 300 for n in sizes.values())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from services.bench.fusion import main, make_case, run, time_fusion, time_registration
@@ -33,3 +34,21 @@ def test_run_rows_and_cli(capsys):
 def test_unknown_source_is_refused():
     with pytest.raises(ValueError, match="synthetic"):
         make_case(1000, "teapot")
+
+
+def test_bunny_case_thins_as_the_scanner_does_in_raster_order(data_dir):
+    # grid thinning (the default) keeps real samples in the scans' own order; voxel thinning
+    # (the figures before session 9) averages them; both reach the requested size
+    import open3d as o3d
+
+    raw = np.asarray(o3d.io.read_point_cloud(
+        str(data_dir / "stanford-bunny-scans" / "bun045.ply")).points)
+    grid, voxel = make_case(15_000, "bunny"), make_case(15_000, "bunny", thinning="voxel")
+    for case in (grid, voxel):
+        assert abs(len(case.scan.points) - 15_000) < 300
+    index = {tuple(p): i for i, p in enumerate(raw)}
+    at = [index.get(tuple(p), -1) for p in grid.scan.points]
+    assert min(at) >= 0 and np.all(np.diff(at) > 0)
+    assert sum(tuple(p) in index for p in voxel.scan.points) < 0.5 * len(voxel.scan.points)
+    with pytest.raises(ValueError, match="thinning"):
+        make_case(15_000, "bunny", thinning="random")

@@ -13,7 +13,13 @@ from common.params import SensorModel
 from common.viewsphere import REPORT17_TABLE
 from services.scanner.objects import load_object
 from services.scanner.scanner import Scanner
-from services.scanner.sensor import TABLE_EPS_M, RayScene, replay_view, simulate_view
+from services.scanner.sensor import (
+    TABLE_EPS_M,
+    RayScene,
+    grid_resample,
+    replay_view,
+    simulate_view,
+)
 
 #: Report Table A.1, wooden-block column, ids 1..17.
 TABLE_A1_BLOCK = (4054, 2950, 3674, 3276, 3039, 1900, 3360, 3253, 3436, 2861, 3306, 3220,
@@ -132,6 +138,29 @@ def test_replay_resamples_to_one_real_point_per_cell():
     assert s == 0.25e-3 and len(same) == len(P)
     T[2, 3] = 0.1  # now every point is on the table plane: cut
     assert len(replay_view(P, T, 0.25e-3, SensorModel(), np.random.default_rng(0))[0]) == 0
+
+
+def test_grid_resample_keeps_the_sample_nearest_each_cell_centre_in_scan_order():
+    # a 4 x 4 mm patch sampled every 0.25 mm, shuffled: the kept indices are ascending (the
+    # input's own order) and each is the sample nearest its 1 mm cell's centre
+    g = np.arange(0, 4e-3, 0.25e-3) + 0.05e-3
+    X, Y = np.meshgrid(g, g)
+    P = np.column_stack([X.ravel(), Y.ravel(), np.zeros(X.size)])
+    P = P[np.random.default_rng(1).permutation(len(P))]
+    keep = grid_resample(P, 1e-3)
+    assert len(keep) == 16 and np.all(np.diff(keep) > 0)
+    cell = np.floor(P[:, :2] / 1e-3)
+    for i in keep:
+        same = np.all(cell == cell[i], axis=1)
+        d = np.linalg.norm(P[same, :2] - (cell[i] + 0.5) * 1e-3, axis=1)
+        assert np.isclose(np.linalg.norm(P[i, :2] - (cell[i] + 0.5) * 1e-3), d.min())
+    # an offset grid keeps other samples; empty input, bad shapes and spacings
+    assert set(grid_resample(P, 1e-3, (0.5e-3, 0.5e-3))) != set(keep)
+    assert grid_resample(np.zeros((0, 3)), 1e-3).shape == (0,)
+    with pytest.raises(ValueError, match=r"expected \(n, 3\) points and a spacing > 0"):
+        grid_resample(P[:, :2], 1e-3)
+    with pytest.raises(ValueError, match="spacing 0"):
+        grid_resample(P, 0)
 
 
 # --- a real-scan-derived mesh: the YCB foam brick -------------------------------------------

@@ -122,7 +122,8 @@ def _cmd_bench(args) -> int:
     if args.registration:
         from services.bench.fusion import bench_step_vs_open3d
 
-        doc["registration"] = bench_step_vs_open3d(repeats=args.repeats)
+        doc["registration"] = bench_step_vs_open3d(repeats=args.repeats,
+                                                   thinning=args.bunny_thinning)
     if args.json:
         print(json.dumps(doc, indent=1))
     else:
@@ -140,6 +141,13 @@ def add_commands(sub) -> None:
     p.add_argument("--registration", action="store_true",
                    help="also time the whole registration step (normals, ICP, checks) at 15k "
                         "and 40k points beside open3d's point-to-plane ICP on the same clouds")
+    from services.bench.fusion import BUNNY_THINNING
+
+    p.add_argument("--bunny-thinning", choices=BUNNY_THINNING, default=BUNNY_THINNING[0],
+                   help="with --registration: how the real bunny scans are thinned to 15k "
+                        "points: as the scanner resamples a real scan, in its raster order "
+                        "(grid, the default), or open3d's voxel thinning in hash order (voxel, "
+                        "the figures before session 9)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     f = p.add_argument_group("fleet (issue 14)")
     f.add_argument("--fleet", action="store_true",

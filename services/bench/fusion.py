@@ -9,8 +9,10 @@ Two kinds of input, both a model (the first scan) and a second scan 1 mm / 0.5 d
     a smooth bumpy 100 x 100 mm surface seen from above and from 20 deg off the vertical,
     sampled so that each scan has the requested number of points (any size).
 ``bunny``
-    Stanford scans bun000 (model) and bun045, voxel-thinned to the requested size; up to the
-    40k points of the raw scans (needs the real data, see :mod:`common.data`).
+    Stanford scans bun000 (model) and bun045, thinned to the requested size as the scanner
+    resamples a real scan (``--bunny-thinning grid``, the default) or by open3d's voxel
+    thinning (``voxel``, the figures before session 9); up to the 40k points of the raw scans
+    (needs the real data, see :mod:`common.data`).
 
 The ``time_*`` functions take prepared inputs, so a caller can time one stage at a time.
 """
@@ -34,8 +36,8 @@ from common.geometry import (
 )
 from common.messages import Scan
 
-__all__ = ["SIZES", "TARGETS_MS", "STEP_TARGETS_MS", "Case", "synthetic_case", "bunny_case",
-           "make_case", "time_registration", "time_normals", "time_fusion",
+__all__ = ["SIZES", "TARGETS_MS", "STEP_TARGETS_MS", "BUNNY_THINNING", "Case", "synthetic_case",
+           "bunny_case", "make_case", "time_registration", "time_normals", "time_fusion",
            "time_registration_step", "time_open3d_baseline", "bench_step_vs_open3d",
            "bench_registration", "bench_fusion", "run", "main"]
 
@@ -44,6 +46,8 @@ SIZES = (4_000, 40_000, 200_000)
 TARGETS_MS = {4_000: 15.0, 40_000: 150.0}
 POSE_SIGMA_M, POSE_SIGMA_RAD = 1e-3, np.radians(0.5)
 _BUNNY_SPACING_M = 0.52e-3  # median neighbour spacing of the raw scans (PROVENANCE.md)
+#: How :func:`bunny_case` thins the real scans (the first is the default).
+BUNNY_THINNING = ("grid", "voxel")
 
 
 @dataclass(frozen=True)
@@ -111,40 +115,56 @@ def synthetic_case(n_points: int, seed: int = 0) -> Case:
                  transform_points(invert_T(T_true), shifted), T_true, spacing, seed)
 
 
-def bunny_case(n_points: int, seed: int = 0) -> Case:
-    """bun000 as model and bun045 as scan, voxel-thinned to about ``n_points`` (<= 40k).
+def bunny_case(n_points: int, seed: int = 0, thinning: str = "grid") -> Case:
+    """bun000 as model and bun045 as scan, thinned to about ``n_points`` (<= 40k).
 
-    Voxel thinning returns points in hash order, which makes neighbour searches slower than
-    on a scanner's raster order, so thinned bunny figures are pessimistic.
+    ``thinning``: ``"grid"`` (the default since session 9) keeps, per cell of a coarser sensor
+    grid, the real sample nearest to the cell centre, in the scan's raster order
+    (:func:`services.scanner.sensor.grid_resample`, what the scanner does when it replays a
+    real scan at a coarser spacing, so the loop sees clouds in this order); ``"voxel"`` (the
+    figures measured before session 9) is open3d's voxel thinning, which averages each
+    voxel's points and returns them in hash order, which makes neighbour searches slower
+    than on a scanner's raster order (pessimistic figures). Within 10 % of the raw size
+    both keep the raw scans.
     """
     import open3d as o3d
 
     from common.data import require_data
     from services.scanner.scansets import conf_poses
+    from services.scanner.sensor import grid_resample
 
+    if thinning not in BUNNY_THINNING:
+        raise ValueError(f"bunny_case: expected thinning in {BUNNY_THINNING}, got {thinning!r}")
     root = require_data("stanford-bunny-scans")
     poses = conf_poses(root / "bun.conf")
     raw = [o3d.io.read_point_cloud(str(root / f"{name}.ply")) for name in ("bun000", "bun045")]
-    voxel = _BUNNY_SPACING_M
-    # Within 10 % of the raw size, keep the raw raster order (voxel thinning scrambles it).
-    if n_points < 0.9 * len(raw[1].points):
-        lo, hi = _BUNNY_SPACING_M, 20 * _BUNNY_SPACING_M
-        for _ in range(12):  # bisect the voxel size on the scan's point count
-            voxel = np.sqrt(lo * hi)
-            lo, hi = (voxel, hi) if len(raw[1].voxel_down_sample(voxel).points) > n_points \
-                else (lo, voxel)
-        raw = [pcd.voxel_down_sample(voxel) for pcd in raw]
     clouds = [np.asarray(pcd.points) for pcd in raw]
+    spacing = _BUNNY_SPACING_M
+
+    def thin(i: int, size: float):
+        if thinning == "voxel":
+            return np.asarray(raw[i].voxel_down_sample(size).points)
+        return clouds[i][grid_resample(clouds[i], size)]
+
+    # Within 10 % of the raw size, keep the raw raster order.
+    if n_points < 0.9 * len(clouds[1]):
+        lo, hi = _BUNNY_SPACING_M, 20 * _BUNNY_SPACING_M
+        for _ in range(12):  # bisect the thinning size on the scan's point count
+            spacing = np.sqrt(lo * hi)
+            lo, hi = (spacing, hi) if len(thin(1, spacing)) > n_points else (lo, spacing)
+        clouds = [thin(0, spacing), thin(1, spacing)]
     return _case(f"bunny-{len(clouds[1])}", clouds[0], poses["bun000"], clouds[1],
-                 poses["bun045"], voxel, seed)
+                 poses["bun045"], spacing, seed)
 
 
-def make_case(n_points: int, source: str = "synthetic", seed: int = 0) -> Case:
-    """A :class:`Case` of about ``n_points`` from ``"synthetic"`` or ``"bunny"``."""
+def make_case(n_points: int, source: str = "synthetic", seed: int = 0,
+              thinning: str = "grid") -> Case:
+    """A :class:`Case` of about ``n_points`` from ``"synthetic"`` or ``"bunny"`` (thinned by
+    ``thinning``, see :func:`bunny_case`)."""
     if source == "synthetic":
         return synthetic_case(n_points, seed)
     if source == "bunny":
-        return bunny_case(n_points, seed)
+        return bunny_case(n_points, seed, thinning)
     raise ValueError(f"bench source: expected 'synthetic' or 'bunny', got {source!r}")
 
 
@@ -270,7 +290,7 @@ def _pose_error(T_correction, case: Case) -> dict:
 
 
 def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bunny"),
-                         repeats: int = 5) -> list[dict]:
+                         repeats: int = 5, thinning: str = "grid") -> list[dict]:
     """Rows of the registration step beside open3d's point-to-plane baseline (issue 12)."""
     from common.data import data_dir
 
@@ -280,7 +300,7 @@ def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bu
             if source == "bunny" and (n > 40_256 or data_dir() is None or not
                                       (data_dir() / "stanford-bunny-scans").is_dir()):
                 continue
-            case = make_case(n, source)
+            case = make_case(n, source, thinning=thinning)
             base = time_open3d_baseline(case, repeats)
             target = STEP_TARGETS_MS.get(n)
             # the default (legacy normals), then the opt-in tensor normals
@@ -300,18 +320,22 @@ def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bu
     return rows
 
 
-def bench_registration(n_points: int, source: str = "synthetic", repeats: int = 5) -> float:
+def bench_registration(n_points: int, source: str = "synthetic", repeats: int = 5,
+                       thinning: str = "grid") -> float:
     """Median milliseconds to register a scan of about ``n_points`` onto a model as large."""
-    return _case_registration(make_case(n_points, source), repeats)["ms_median"]
+    return _case_registration(make_case(n_points, source, thinning=thinning),
+                              repeats)["ms_median"]
 
 
-def bench_fusion(n_points: int, source: str = "synthetic", repeats: int = 5) -> float:
+def bench_fusion(n_points: int, source: str = "synthetic", repeats: int = 5,
+                 thinning: str = "grid") -> float:
     """Median milliseconds of one fusion step (normals, registration, fusion)."""
-    case = make_case(n_points, source)
+    case = make_case(n_points, source, thinning=thinning)
     return time_fusion(case.state, case.scan, repeats=repeats)["ms_median"]
 
 
-def run(sizes=SIZES, sources=("synthetic", "bunny"), repeats: int = 5) -> list[dict]:
+def run(sizes=SIZES, sources=("synthetic", "bunny"), repeats: int = 5,
+        thinning: str = "grid") -> list[dict]:
     """All figures: one row per (source, size); bunny rows only up to 40k and with data."""
     from common.data import data_dir
 
@@ -321,7 +345,7 @@ def run(sizes=SIZES, sources=("synthetic", "bunny"), repeats: int = 5) -> list[d
             if source == "bunny" and (n > 40_256 or not
                                       (data_dir() / "stanford-bunny-scans").is_dir()):
                 continue
-            case = make_case(n, source)
+            case = make_case(n, source, thinning=thinning)
             reg = _case_registration(case, repeats)
             normals = time_normals(case.scan_points, case.scan.spacing_m, repeats)
             fusion = time_fusion(case.state, case.scan, repeats=repeats)
@@ -341,9 +365,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sources", nargs="+", default=["synthetic", "bunny"],
                         choices=["synthetic", "bunny"])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--bunny-thinning", choices=BUNNY_THINNING, default=BUNNY_THINNING[0],
+                        help="how the real bunny scans are thinned to a size (see bunny_case)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
-    rows = run(args.sizes, args.sources, args.repeats)
+    rows = run(args.sizes, args.sources, args.repeats, args.bunny_thinning)
     if args.json:
         print(json.dumps({"fusion": rows}))
         return 0

@@ -25,7 +25,7 @@ import numpy as np
 from common.params import SensorModel
 
 __all__ = ["RayScene", "simulate", "simulate_view", "simulate_depth_view", "replay_view",
-           "TABLE_EPS_M", "MAX_RAYS"]
+           "grid_resample", "TABLE_EPS_M", "MAX_RAYS"]
 
 #: Points this close above the table (metres) count as table: the floor threshold of 2.2.2.
 TABLE_EPS_M = 1e-4
@@ -259,13 +259,44 @@ def replay_view(points_sensor, T_world_sensor, native_spacing_m: float, sensor: 
                    np.asarray(T_world_sensor, dtype=np.float64), sensor)
     s = sensor.spacing_m
     if s > native_spacing_m and P.shape[0]:
-        offset = rng.random(2) * s
-        cell = np.floor((P[:, :2] - offset) / s)
-        d2 = (((cell + 0.5) * s + offset - P[:, :2]) ** 2).sum(axis=1)
-        order = np.lexsort((d2, cell[:, 1], cell[:, 0]))
-        c = cell[order]
-        first = np.ones(order.size, dtype=bool)
-        first[1:] = (c[1:] != c[:-1]).any(axis=1)
-        P = P[np.sort(order[first])]
+        P = P[grid_resample(P, s, rng.random(2) * s)]
     return _dropout(P, sensor, rng), max(s, float(native_spacing_m))
+
+
+def grid_resample(points_sensor, spacing_m: float, offset_m=(0.0, 0.0)) -> np.ndarray:
+    """Indices of the samples a coarser sensor grid keeps, in their original order.
+
+    Per ``spacing_m`` cell of the sensor's x, y grid (cell edges at ``offset_m + k *
+    spacing_m``), the sample nearest to the cell centre; no averaging across depth edges. The
+    kept samples stay in the scan's own (raster) order, as a scanner delivers them.
+
+    Parameters
+    ----------
+    points_sensor : (n, 3) float64
+        Points in the sensor frame (the sensor looks down its -z), metres.
+    spacing_m : float
+        The coarser grid's spacing, metres.
+    offset_m : (2,) float
+        The grid's x, y offset, metres.
+
+    Returns
+    -------
+    (m,) int64
+        Ascending indices into ``points_sensor``.
+    """
+    P = np.asarray(points_sensor, dtype=np.float64)
+    offset = np.asarray(offset_m, dtype=np.float64)
+    s = float(spacing_m)
+    if P.ndim != 2 or P.shape[1] != 3 or not s > 0:
+        raise ValueError(f"grid_resample: expected (n, 3) points and a spacing > 0, got "
+                         f"shape {P.shape} and spacing {spacing_m!r}")
+    if P.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    cell = np.floor((P[:, :2] - offset) / s)
+    d2 = (((cell + 0.5) * s + offset - P[:, :2]) ** 2).sum(axis=1)
+    order = np.lexsort((d2, cell[:, 1], cell[:, 0]))
+    c = cell[order]
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = (c[1:] != c[:-1]).any(axis=1)
+    return np.sort(order[first])
 
