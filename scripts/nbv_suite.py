@@ -229,26 +229,34 @@ HEADER = ("| condition | object | strategy | runs | success | within 2 | within 
           "| mean travel deg | decision ms |\n|---|---|---|---|---|---|---|---|---|---|")
 
 
-def _numeric_fields(ap, flag: str, defaults, items: list[str]) -> dict:
-    """``NAME=NUMBER`` items as ``{name: value}`` for the numeric fields of the dataclass
-    instance ``defaults`` (fractions allowed for floats); a usage error otherwise."""
+def _field_values(ap, flag: str, defaults, items: list[str], strings: bool = False) -> dict:
+    """``NAME=VALUE`` items as ``{name: value}`` for the numeric fields of the dataclass
+    instance ``defaults`` (fractions allowed for floats) and, with ``strings``, its text
+    fields (checked by building the dataclass with the value); a usage error otherwise."""
     import dataclasses
     from fractions import Fraction
 
-    names = {f.name for f in dataclasses.fields(defaults)
-             if isinstance(getattr(defaults, f.name), (int, float))}
+    values = {f.name: getattr(defaults, f.name) for f in dataclasses.fields(defaults)}
     kw = {}
     for item in items:
         name, _, value = item.partition("=")
         kw[name] = None
-        if name in names:
-            kind = type(getattr(defaults, name))
+        default = values.get(name)
+        if isinstance(default, (int, float)):
+            kind = type(default)
             try:
                 kw[name] = float(Fraction(value)) if kind is float else kind(value)
             except (ValueError, ZeroDivisionError):
                 pass
+        elif strings and isinstance(default, str):
+            try:
+                dataclasses.replace(defaults, **{name: value})
+                kw[name] = value
+            except ValueError as err:
+                ap.error(f"{flag}: {item!r}: {err}")
         if kw[name] is None:
-            ap.error(f"{flag}: expected NAME=NUMBER with NAME a field of "
+            kinds = "NUMBER or TEXT" if strings else "NUMBER"
+            ap.error(f"{flag}: expected NAME={kinds} with NAME a field of "
                      f"{type(defaults).__name__}, got {item!r}")
     return kw
 
@@ -261,7 +269,7 @@ def set_antipodal(ap, items: list[str]) -> None:
 
     import services.planner.strategies as strategies
 
-    kw = _numeric_fields(ap, "--antipodal-set", strategies.AntipodalParams(), items)
+    kw = _field_values(ap, "--antipodal-set", strategies.AntipodalParams(), items)
     ANTIPODAL_SET.update(kw)
     strategies.AntipodalParams = functools.partial(strategies.AntipodalParams, **kw)
 
@@ -272,8 +280,8 @@ def set_registration(ap, items: list[str]) -> None:
     """
     from common.params import RegistrationParams
 
-    REGISTRATION_SET.update(_numeric_fields(ap, "--registration-set", RegistrationParams(),
-                                            items))
+    REGISTRATION_SET.update(_field_values(ap, "--registration-set", RegistrationParams(),
+                                          items, strings=True))
 
 
 def main() -> int:
@@ -297,7 +305,8 @@ def main() -> int:
                          "changed (numbers or fractions), e.g. registrable_share=1/30")
     ap.add_argument("--registration-set", nargs="*", default=[], metavar="NAME=VALUE",
                     help="experiments: run every strategy with these RegistrationParams "
-                         "fields changed (numbers or fractions), e.g. prior_weight=0.01")
+                         "fields changed (numbers, fractions or text), e.g. prior_weight=0.01 "
+                         "or normals_method=legacy")
     ap.add_argument("--pool", nargs="*", default=[], metavar="SEED_FILE",
                     help="write to FILE the suite files of several scanner seeds as one "
                          "(their runs together, per cell present in all), then print it")

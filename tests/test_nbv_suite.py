@@ -148,10 +148,24 @@ def test_registration_overrides_reach_every_condition(suite, monkeypatch):
     _, perc = suite.params(suite.SUITE["x35"], "executable", "strict")
     assert perc.registration.resolve_starts == STRICT_REGISTRATION.resolve_starts
     assert perc.registration.prior_weight == 0.01
-    for bad in ("nope=1", "prior_weight=x", "normals_method=1"):
+    for bad in ("nope=1", "prior_weight=x", "normals_method=1", "normals_method=fast"):
         with pytest.raises(SystemExit):
             suite.set_registration(ap, [bad])
     assert suite.overrides() == {"registration": {"prior_weight": 0.01, "max_iterations": 20}}
+    # a text field: the normals (what names the figures measured before a default changed)
+    suite.set_registration(ap, ["normals_method=tensor"])
+    _, perc = suite.params(suite.SUITE["xgeo"], "executable")
+    assert perc.registration.normals_method == "tensor"
+    assert suite.overrides()["registration"]["normals_method"] == "tensor"
+
+
+def test_a_bad_text_field_names_what_was_expected(suite, capsys):
+    import argparse
+
+    with pytest.raises(SystemExit):
+        suite.set_registration(argparse.ArgumentParser(), ["normals_method=fast"])
+    err = capsys.readouterr().err
+    assert "normals_method" in err and "legacy" in err and "'fast'" in err
 
 
 def test_pool_refuses_runs_made_with_other_experiment_flags(suite, tmp_path):
