@@ -286,6 +286,12 @@ class RegistrationParams:
         Once the model holds this many views, every accepted scan is followed by a joint
         refinement of all views' poses (pose graph, :mod:`services.fusion.multiview`) and
         the model is fused again from them; 0 turns it off.
+    multiview_robust_k : float
+        That refinement's edges weigh their fine ICP pass's pairs by Tukey's biweight with
+        ``k`` this many tolerances (:func:`services.fusion.multiview.refine_poses`); 0: plain
+        least squares. 1 (session 9): chosen on the three 4-scan bunny sequences of
+        ``python -m services.bench.multiview`` (docs/registration.md, "Multi-view
+        refinement").
     prior_weight : float
         ICP with a Gaussian prior on the correction from the declared pose error (the
         scan's ``pose_sigma_m`` / ``pose_sigma_rad``), counted as this share of a pair's
@@ -318,6 +324,7 @@ class RegistrationParams:
     min_weakest_information: float = 0.0
     resolve_seed: int = 0
     multiview_min_views: int = 0
+    multiview_robust_k: float = 1.0
     prior_weight: float = 0.0
 
     def __post_init__(self):
@@ -339,6 +346,12 @@ class RegistrationParams:
             raise ValueError(f"RegistrationParams.min_degenerate_fitness: expected a fraction "
                              f"in [0, 1] (0: the rule is off), got "
                              f"{self.min_degenerate_fitness!r}")
+        if not (isinstance(self.multiview_robust_k, (int, float))
+                and not isinstance(self.multiview_robust_k, bool)
+                and math.isfinite(self.multiview_robust_k) and self.multiview_robust_k >= 0):
+            raise ValueError(f"RegistrationParams.multiview_robust_k: expected a finite number "
+                             f">= 0 tolerances (0: plain least squares), got "
+                             f"{self.multiview_robust_k!r}")
         if not (isinstance(self.prior_weight, (int, float))
                 and not isinstance(self.prior_weight, bool)
                 and math.isfinite(self.prior_weight) and self.prior_weight >= 0):

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from common.geometry import make_T, perturb_pose, transform_points
-from common.params import STRICT_REGISTRATION
+from common.params import STRICT_REGISTRATION, RegistrationParams
 from services.bench.acceptance import SIGMA_M, SIGMA_RAD, VOXEL_M, _scan, bunny_scans
 from services.fusion.evidence import DepthImage, free_space_violations, pose_spread
 from services.fusion.fusion import fuse_scan, refine
@@ -80,7 +80,10 @@ def test_pose_spread_is_the_rms_displacement():
     assert pose_spread(P, [np.eye(4), make_T(np.eye(3), [3e-3, 0, 0])]) == pytest.approx(3e-3)
 
 
-def test_multiview_refinement_pulls_a_displaced_view_back(scans):
+@pytest.mark.parametrize("robust_k", [1.0, 0.0])
+def test_multiview_refinement_pulls_a_displaced_view_back(scans, robust_k):
+    # with the robust edges (the default) and with plain least squares: a 1.5 mm error is
+    # beyond the Tukey k of one tolerance, so the plain coarse pass must absorb it first
     names = ("bun000", "bun045", "bun315")
     state = None
     for k, name in enumerate(names):
@@ -92,7 +95,7 @@ def test_multiview_refinement_pulls_a_displaced_view_back(scans):
     shifted = replace(bad, T_model_sensor=make_T(np.eye(3), [1.5e-3, 0, 0]) @ bad.T_model_sensor)
     state = replace(state, records=(*state.records[:2], shifted))
     before = pose_errors(bad.points_sensor, shifted.T_model_sensor, scans["bun315"][1])[0]
-    refined = refine(state)
+    refined = refine(state, replace(RegistrationParams(), multiview_robust_k=robust_k))
     after = pose_errors(bad.points_sensor, refined.records[2].T_model_sensor,
                         scans["bun315"][1])[0]
     assert before == pytest.approx(1.5, abs=0.1)
@@ -100,3 +103,15 @@ def test_multiview_refinement_pulls_a_displaced_view_back(scans):
     np.testing.assert_allclose(refined.records[0].T_model_sensor,
                                state.records[0].T_model_sensor, atol=1e-9)  # anchored
     assert abs(len(refined) - len(state)) < 0.1 * len(state)
+
+
+def test_robust_edges_refuse_a_negative_or_infinite_k():
+    for bad in (-1.0, float("inf"), float("nan"), True):
+        with pytest.raises(ValueError, match="multiview_robust_k"):
+            RegistrationParams(multiview_robust_k=bad)
+    from services.fusion.multiview import ViewRecord, refine_poses
+
+    view = ViewRecord(0, np.zeros((3, 3)), np.tile([0.0, 0.0, 1.0], (3, 1)), np.eye(4),
+                      np.array([0.0, 0.0, 1.0]))
+    with pytest.raises(ValueError, match="robust_k >= 0"):
+        refine_poses([view, view], 1e-3, robust_k=-0.5)

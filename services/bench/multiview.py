@@ -55,8 +55,12 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = argparse.ArgumentParser(prog="bench_multiview", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--robust-k", type=float, default=RegistrationParams().multiview_robust_k,
+                        metavar="K", help="the refinement's Tukey k in tolerances "
+                        "(RegistrationParams.multiview_robust_k; 0: plain least squares, the "
+                        "figures before session 9)")
     args = parser.parse_args(argv)
-    base = RegistrationParams()
+    base = replace(RegistrationParams(), multiview_robust_k=args.robust_k)
     for names in SEQUENCES:
         print(f"\nsequence {' -> '.join(names)} ({args.seeds} seeds); mean over the "
               f"fused later views, mm RMS / deg")

@@ -286,5 +286,6 @@ def refine(state: FusionState, params: RegistrationParams | None = None) -> Fusi
         return state
     tol = params.tolerance(state.spacing_m)
     poses, _ = refine_poses(state.records, tol, 1.0 / params.min_overlap_divisor,
-                            params.max_iterations, params.min_eigen_ratio)
+                            params.max_iterations, params.min_eigen_ratio,
+                            robust_k=params.multiview_robust_k)
     return rebuild(state, poses, tol)

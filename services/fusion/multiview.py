@@ -55,7 +55,8 @@ def _cloud(points, normals):
 
 def refine_poses(views, tolerance_m: float, min_fitness: float = 1 / 30,
                  max_iterations: int = 30, min_eigen_ratio: float = 0.01,
-                 max_jump: float = 3.0) -> tuple[list[np.ndarray], dict]:
+                 max_jump: float = 3.0, robust_k: float = 1.0
+                 ) -> tuple[list[np.ndarray], dict]:
     """Jointly refined ``T_model_sensor`` of every view, the first one fixed.
 
     Parameters
@@ -75,6 +76,13 @@ def refine_poses(views, tolerance_m: float, min_fitness: float = 1 / 30,
     max_jump : float
         An edge whose ICP moves the view by more than this many tolerances (RMS over its
         points) from the current estimate is skipped (it found another minimum).
+    robust_k : float
+        The edge's fine ICP pass (at one tolerance) weighs its pairs by Tukey's biweight with
+        ``k = robust_k`` tolerances (pairs that far apart count nothing, nearer ones less the
+        further they are), so that points one view has and the other only nearly has (edges,
+        a partial view's rim) pull the edge less; 0: plain least squares (before session 9).
+        The coarse pass (3 tolerances) stays plain, so an edge still absorbs a chain's error
+        of more than ``k``.
 
     Returns
     -------
@@ -88,6 +96,9 @@ def refine_poses(views, tolerance_m: float, min_fitness: float = 1 / 30,
         raise ValueError(f"refine_poses: expected at least 2 views, got {len(views)}")
     if not tolerance_m > 0:
         raise ValueError(f"refine_poses: expected tolerance_m > 0, got {tolerance_m!r}")
+    if not (np.isfinite(robust_k) and robust_k >= 0):
+        raise ValueError(f"refine_poses: expected robust_k >= 0 tolerances (0: plain least "
+                         f"squares), got {robust_k!r}")
     reg = o3d.pipelines.registration
     clouds = [_cloud(v.points_sensor, v.normals_sensor) for v in views]
     T = [np.asarray(v.T_model_sensor, dtype=np.float64) for v in views]
@@ -96,6 +107,8 @@ def refine_poses(views, tolerance_m: float, min_fitness: float = 1 / 30,
         graph.nodes.append(reg.PoseGraphNode(Ti))
     criteria = reg.ICPConvergenceCriteria(1e-6, 1e-6, max_iterations)
     estimation = reg.TransformationEstimationPointToPlane()
+    fine = (reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=robust_k * tolerance_m))
+            if robust_k > 0 else estimation)
     edges = loops = skipped = jumped = 0
     for i in range(len(views)):
         for j in range(i + 1, len(views)):
@@ -103,8 +116,8 @@ def refine_poses(views, tolerance_m: float, min_fitness: float = 1 / 30,
             init = invert_T(T[i]) @ T[j]
             # two passes: a coarse one at 3 tolerances absorbs the chain's error first
             Tij = init
-            for d in (3 * tolerance_m, tolerance_m):
-                res = reg.registration_icp(clouds[j], clouds[i], d, Tij, estimation, criteria)
+            for d, how in ((3 * tolerance_m, estimation), (tolerance_m, fine)):
+                res = reg.registration_icp(clouds[j], clouds[i], d, Tij, how, criteria)
                 Tij = np.asarray(res.transformation).copy()
             # The views are already registered to about a tolerance: an edge that moves a
             # view by more than max_jump tolerances found another minimum, not a refinement.
