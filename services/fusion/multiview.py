@@ -78,9 +78,10 @@ def refine_poses(views, tolerance_m: float, min_fitness: float = 1 / 30,
         points) from the current estimate is skipped (it found another minimum).
     robust_k : float
         The edge's fine ICP pass (at one tolerance) weighs its pairs by Tukey's biweight with
-        ``k = robust_k`` tolerances (pairs that far apart count nothing, nearer ones less the
-        further they are), so that points one view has and the other only nearly has (edges,
-        a partial view's rim) pull the edge less; 0: plain least squares (before session 9).
+        ``k = robust_k`` tolerances (a pair whose point-to-plane residual reaches ``k``
+        counts nothing, one nearer counts less the larger its residual), so that points one
+        view has and the other only nearly has (edges, a partial view's rim) pull the edge
+        less; 0: plain least squares (before session 9).
         The coarse pass (3 tolerances) stays plain, so an edge still absorbs a chain's error
         of more than ``k``.
 
