@@ -52,3 +52,16 @@ def test_registration_step_on_the_bunny_thinned_either_way(data_dir):
             assert row["rule"] == "accepted" and row["step_error_mm"] < 0.1
         sizes[thinning] = rows[0]["n_points"]
     assert sizes["grid"] != sizes["voxel"] and all(abs(n - 15_000) < 300 for n in sizes.values())
+
+
+def test_the_cli_offers_the_benchs_thinnings():
+    # nbv bench spells the choices out (its parser imports no numpy): they must be the bench's
+    import argparse
+
+    from services.bench.fusion import BUNNY_THINNING
+    from services.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    bench = sub.choices["bench"]
+    opt = next(a for a in bench._actions if "--bunny-thinning" in a.option_strings)
+    assert tuple(opt.choices) == BUNNY_THINNING and opt.default == BUNNY_THINNING[0]

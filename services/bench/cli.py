@@ -141,9 +141,8 @@ def add_commands(sub) -> None:
     p.add_argument("--registration", action="store_true",
                    help="also time the whole registration step (normals, ICP, checks) at 15k "
                         "and 40k points beside open3d's point-to-plane ICP on the same clouds")
-    from services.bench.fusion import BUNNY_THINNING
-
-    p.add_argument("--bunny-thinning", choices=BUNNY_THINNING, default=BUNNY_THINNING[0],
+    # services.bench.fusion.BUNNY_THINNING, written out: `nbv --help` imports no numpy
+    p.add_argument("--bunny-thinning", choices=("grid", "voxel"), default="grid",
                    help="with --registration: how the real bunny scans are thinned to 15k "
                         "points: as the scanner resamples a real scan, in its raster order "
                         "(grid, the default), or open3d's voxel thinning in hash order (voxel, "
