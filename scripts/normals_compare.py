@@ -108,7 +108,9 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=11)
     parser.add_argument("--acceptance", action="store_true",
                         help="also the strict acceptance benchmark with each (~90 s each)")
-    parser.add_argument("--bunny-thinning", choices=("grid", "voxel"), default="grid",
+    from services.bench.fusion import BUNNY_THINNING
+
+    parser.add_argument("--bunny-thinning", choices=BUNNY_THINNING, default=BUNNY_THINNING[0],
                         help="how bun045 is thinned to 15k points (services.bench.fusion."
                              "bunny_case; voxel: the figures before session 9)")
     args = parser.parse_args(argv)

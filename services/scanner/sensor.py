@@ -299,4 +299,3 @@ def grid_resample(points_sensor, spacing_m: float, offset_m=(0.0, 0.0)) -> np.nd
     first = np.ones(order.size, dtype=bool)
     first[1:] = (c[1:] != c[:-1]).any(axis=1)
     return np.sort(order[first])
-
