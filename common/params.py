@@ -20,7 +20,7 @@ __all__ = ["DepthCamera", "SENSOR_KINDS", "SensorModel", "ScannerParams", "Regis
            "GRIPPERS", "gripper_preset",
            "VisibilityParams", "ExecutableParams", "PerceptionParams", "VoteParams", "LoopParams",
            "NbvParams", "METHODS", "NORMALS_METHODS", "EARLIER_GRASPS", "CRITERIA", "GRAVITY_M_S2",
-           "STRICT_REGISTRATION",
+           "STRICT_REGISTRATION", "LENIENT_REGISTRATION", "REGISTRATION_RULES",
            "DecompositionParams", "PhysicsParams"]
 
 #: Registration methods (:attr:`RegistrationParams.method`).
@@ -242,18 +242,18 @@ class RegistrationParams:
     normal_max_nn : int
         Most neighbours per normal.
     normals_method : str
-        ``"legacy"`` (default) or ``"tensor"``: open3d's legacy or tensor normal estimation
-        (:func:`services.fusion.registration.estimate_normals`; the same normals to 1e-10 in
-        two thirds of the time, opt-in until the figures measured with legacy are measured
-        again).
+        ``"tensor"`` (default since session 10) or ``"legacy"``: open3d's tensor or legacy
+        normal estimation (:func:`services.fusion.registration.estimate_normals`; the same
+        normals to 1e-10, the tensor one in two thirds of the time: what brings the
+        registration step within issue 12's 40 ms / 100 ms, docs/registration.md).
     resolve_starts : int
         When the overlap leaves directions free or weak, the scan is also registered in all
         six directions from the nominal pose and from this many starts perturbed by the
         declared pose error; if every solve lands within ``agree_factor`` tolerances (RMS
         over the scan) of the others, the directions are resolved (``docs/registration.md``:
         on the bunny's 45 pairs x 5 starts, solves that agree to < 0.1 mm were all right,
-        disagreeing ones spread by >= 1 mm). 0 (the default) turns this off; the strict
-        acceptance (:data:`STRICT_REGISTRATION`) uses 3.
+        disagreeing ones spread by >= 1 mm). 3 (the default, the strict acceptance); 0 turns
+        this off (:data:`LENIENT_REGISTRATION`).
     agree_factor : float
         Largest RMS spread of those solves, in tolerances.
     free_eigen_ratio : float
@@ -268,8 +268,8 @@ class RegistrationParams:
         points: a large overlap (two box views sharing a face, 45-60 % of the points) fixes
         its constrained directions reliably, and its weak ones (0.002-0.01, from normals
         smoothed across edges) are kept at the nominal pose; on the bunny, every wrong
-        degenerate registration paired 4-16 % of the scan. 0 (the default) turns the rule off;
-        :data:`STRICT_REGISTRATION` uses 0.2.
+        degenerate registration paired 4-16 % of the scan. 0.2 (the default, the strict
+        acceptance); 0 turns the rule off (:data:`LENIENT_REGISTRATION`).
     min_weakest_information : float
         A registration that fixes all six directions is rejected as ``weak`` when its least
         constrained direction carries less than this information per scan point (smallest
@@ -279,7 +279,8 @@ class RegistrationParams:
         bunny's 45 pairs the accepted registrations below 5e-4 were chin + top3 (0.98-1.05 mm
         off the pose file, the one wrong acceptance among them) and bun045 + ear_back; on
         block + stone, 5e-4 turns away 12 of 39 wrong acceptances and 9 of 119 right ones.
-        0 (the default) turns the rule off; :data:`STRICT_REGISTRATION` uses 5e-4.
+        5e-4 (the default, the strict acceptance); 0 turns the rule off
+        (:data:`LENIENT_REGISTRATION`).
     resolve_seed : int
         Seed of the perturbed starts (the decision is repeatable).
     multiview_min_views : int
@@ -316,12 +317,12 @@ class RegistrationParams:
     min_constrained: int = 3
     normal_radius_factor: float = 3.0
     normal_max_nn: int = 30
-    normals_method: str = "legacy"
-    resolve_starts: int = 0
+    normals_method: str = "tensor"
+    resolve_starts: int = 3
     agree_factor: float = 0.1
     free_eigen_ratio: float = 1e-3
-    min_degenerate_fitness: float = 0.0
-    min_weakest_information: float = 0.0
+    min_degenerate_fitness: float = 0.2
+    min_weakest_information: float = 5e-4
     resolve_seed: int = 0
     multiview_min_views: int = 0
     multiview_robust_k: float = 1.0
@@ -397,19 +398,27 @@ class RegistrationParams:
         return np.geomspace(start, tolerance_m, self.n_stages)
 
 
-#: The acceptance test of issue 12 (docs/registration.md): degenerate scans are solved again
-#: in six directions from 3 perturbed starts (resolved when they agree), and weakly
-#: constrained small overlaps that do not agree are rejected as ``unresolved``, and ones that
-#: fix every direction only barely as ``weak``. On the bunny's 225 registrations it accepts 0
-#: wrong ones instead of 18, and 176 right ones instead of 174; on the stone it rejects early
-#: views that today's rule keeps, so a search there needs more views (nbv evaluate --strategy
-#: seed --criterion report: 5.62 instead of 3.12; under the executable criterion issue 11's
-#: suite at five scanner seeds, antipodal: 81.2 summed views over 24 cells instead of 64.9,
-#: docs/registration.md). Not the default: opt in
-#: with ``nbv evaluate --registration strict`` (and ``nbv serve fusion --registration
-#: strict``).
-STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2,
-                                         min_weakest_information=5e-4)
+#: The acceptance test of issue 12 (docs/registration.md), the default since session 10:
+#: degenerate scans are solved again in six directions from 3 perturbed starts (resolved when
+#: they agree), and weakly constrained small overlaps that do not agree are rejected as
+#: ``unresolved``, and ones that fix every direction only barely as ``weak``. On the bunny's
+#: 225 registrations it accepts 0 wrong ones where :data:`LENIENT_REGISTRATION` accepts 18
+#: (``python -m services.bench.acceptance``). It costs views where early scans register
+#: weakly (the stone): the planner's ``AntipodalParams.front_share_scale`` (0.2) is set for it.
+STRICT_REGISTRATION = RegistrationParams()
+
+#: The registration of sessions 1-9 (the report-era acceptance: the overlap gate, the
+#: kinematic bound and the degeneracy freeze only; open3d's legacy normals). It accepts
+#: registrations that are wrong (18 of the bunny's 225 by more than 1 deg or 1 mm RMS) and
+#: is kept to reproduce the figures measured with it: ``--registration lenient``
+#: (``nbv evaluate``, ``nbv serve fusion``, ``scripts/nbv_suite.py``; with
+#: ``--antipodal-set front_share_scale=0.05`` for the planner of those figures).
+LENIENT_REGISTRATION = RegistrationParams(normals_method="legacy", resolve_starts=0,
+                                          min_degenerate_fitness=0.0,
+                                          min_weakest_information=0.0)
+
+#: ``--registration`` choices: the rule's name and its parameters.
+REGISTRATION_RULES = {"strict": STRICT_REGISTRATION, "lenient": LENIENT_REGISTRATION}
 
 @dataclass(frozen=True)
 class PatchParams:

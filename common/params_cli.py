@@ -16,8 +16,8 @@ from common.params import (
     CRITERIA,
     EARLIER_GRASPS,
     GRIPPERS,
+    REGISTRATION_RULES,
     SENSOR_KINDS,
-    STRICT_REGISTRATION,
     DepthCamera,
     GraspParams,
     LoopParams,
@@ -149,12 +149,13 @@ def loop_params_from_args(args: argparse.Namespace) -> LoopParams:
 
 
 def add_registration_args(parser: argparse.ArgumentParser) -> None:
-    """``--registration default|strict``: the acceptance rule of registration
-    (:data:`common.params.STRICT_REGISTRATION`, docs/registration.md)."""
+    """``--registration strict|lenient``: the acceptance rule of registration
+    (:data:`common.params.REGISTRATION_RULES`, docs/registration.md)."""
     parser.add_argument_group("registration").add_argument(
-        "--registration", choices=("default", "strict"), default="default",
-        help="acceptance of a registration: today's rules, or 'strict' (degenerate scans "
-             "solved again from perturbed starts; weak small overlaps rejected) (default)")
+        "--registration", choices=("strict", "lenient"), default="strict",
+        help="acceptance of a registration: 'strict' (the default: degenerate scans solved "
+             "again from perturbed starts, weak small overlaps rejected) or 'lenient' (the "
+             "rule before session 10, which accepts some wrong registrations; legacy normals)")
 
 
 def add_horizon_arg(group) -> None:
@@ -211,8 +212,8 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
     if search is None:
         criterion = getattr(args, "criterion", None)
         search = base.executable_search if criterion is None else criterion == "executable"
-    registration = (STRICT_REGISTRATION if getattr(args, "registration", None) == "strict"
-                    else base.registration)
+    rule = getattr(args, "registration", None)
+    registration = base.registration if rule is None else REGISTRATION_RULES[rule]
     executable = base.executable
     horizon = getattr(args, "horizon_tolerance_deg", None)
     if horizon is not None:

@@ -133,12 +133,13 @@ def overrides() -> dict:
 MAX_VIEWS = 12
 
 
-def params(cond: dict, criterion: str = "report", registration: str = "default"):
-    """``(LoopParams, PerceptionParams)`` of a condition; ``registration`` ``"strict"``:
-    the strict acceptance (``common.params.STRICT_REGISTRATION``, issue 12)."""
+def params(cond: dict, criterion: str = "report", registration: str = "strict"):
+    """``(LoopParams, PerceptionParams)`` of a condition; ``registration``: the acceptance
+    rule's name (``common.params.REGISTRATION_RULES``: ``strict``, the default, or
+    ``lenient``, the rule before session 10)."""
     import dataclasses
 
-    from common.params import STRICT_REGISTRATION, GraspParams, LoopParams, PerceptionParams
+    from common.params import REGISTRATION_RULES, GraspParams, LoopParams, PerceptionParams
 
     ch = {}
     if cond["mu"] is not None:
@@ -147,9 +148,8 @@ def params(cond: dict, criterion: str = "report", registration: str = "default")
     # criterion's default) and the weight rule.
     threshold = cond["threshold"] if criterion == "report" else cond.get("q_gravity")
     perc = PerceptionParams(grasps=dataclasses.replace(GraspParams(), **ch),
-                            executable_search=criterion == "executable")
-    if registration == "strict":
-        perc = dataclasses.replace(perc, registration=STRICT_REGISTRATION)
+                            executable_search=criterion == "executable",
+                            registration=REGISTRATION_RULES[registration])
     if REGISTRATION_SET:
         perc = dataclasses.replace(perc, registration=dataclasses.replace(
             perc.registration, **REGISTRATION_SET))
@@ -159,7 +159,7 @@ def params(cond: dict, criterion: str = "report", registration: str = "default")
 
 def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
             criterion: str = "report", scanner_seed: int = 0,
-            registration: str = "default") -> dict:
+            registration: str = "strict") -> dict:
     """One (object, condition, strategy) cell: a run from each initial view (``random``:
     ``random_seeds`` of them each), the scanner's noise and pose errors drawn from
     ``scanner_seed``; ``registration`` as :func:`params`."""
@@ -178,10 +178,16 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
                        oracle_budget=cond.get("oracle_budget", 1500), timings=True)
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
     doc["scanner_seeds"] = [scanner_seed]
+    doc["registration"] = registration
     flags = overrides()
     if flags:
         doc["overrides"] = flags
     return doc
+
+
+#: The rule of a suite entry written before entries recorded it (session 10): the default of
+#: its time (``lenient``) unless it was run with ``--registration strict``.
+UNRECORDED_RULE = "unrecorded (before session 10)"
 
 
 def pool(files: list[str]) -> dict:
@@ -204,6 +210,10 @@ def pool(files: list[str]) -> dict:
                     raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected the same "
                                      f"experiment flags in every file, got "
                                      f"{[e.get('overrides', {}) for e in entries]}")
+                rules = {e.get("registration", UNRECORDED_RULE) for e in entries}
+                if len(rules) > 1:
+                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected the same "
+                                     f"registration rule in every file, got {sorted(rules)}")
                 seeds = [s for e in entries for s in e.get("scanner_seeds", [0])]
                 if len(set(seeds)) != len(seeds):
                     raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected each "
@@ -212,6 +222,7 @@ def pool(files: list[str]) -> dict:
                 out.setdefault(cname, {}).setdefault(oname, {})[strategy] = {
                     "object": oname, "strategy": strategy, "runs": runs,
                     "summary": summarise(runs, MAX_VIEWS), "scanner_seeds": seeds,
+                    "registration": rules.pop(),
                     **({"overrides": entries[0]["overrides"]} if "overrides" in entries[0]
                        else {})}
     return out
@@ -297,9 +308,10 @@ def main() -> int:
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--scanner-seed", type=int, default=0,
                     help="seed of the scanner's noise and pose errors (the suite: 0)")
-    ap.add_argument("--registration", choices=("default", "strict"), default="default",
-                    help="the registration's acceptance (strict: issue 12's, "
-                         "common.params.STRICT_REGISTRATION)")
+    ap.add_argument("--registration", choices=("strict", "lenient"), default="strict",
+                    help="the registration's acceptance (common.params.REGISTRATION_RULES: "
+                         "strict, issue 12's and the default; lenient, the rule before "
+                         "session 10, legacy normals)")
     ap.add_argument("--antipodal-set", nargs="*", default=[], metavar="NAME=VALUE",
                     help="experiments: run antipodal with these AntipodalParams fields "
                          "changed (numbers or fractions), e.g. registrable_share=1/30")

@@ -175,18 +175,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--builtin", action="store_true",
                         help="also every ordered view pair of the block and the stone")
     parser.add_argument("--json", metavar="PATH", help="write every trial as JSON")
-    parser.add_argument("--registration", choices=("default", "strict"), default="strict",
-                        help="the acceptance rule: the default RegistrationParams or "
-                             "common.params.STRICT_REGISTRATION (strict)")
+    parser.add_argument("--registration", choices=("strict", "lenient"), default="strict",
+                        help="the acceptance rule (common.params.REGISTRATION_RULES): strict, "
+                             "the default, or lenient, the rule before session 10")
     parser.add_argument("--prior-weight", type=float, default=None, metavar="W",
                         help="RegistrationParams.prior_weight on top of --registration "
                              "(ICP with the declared pose error as a prior; 0: off)")
     args = parser.parse_args(argv)
     import dataclasses
 
-    from common.params import STRICT_REGISTRATION, RegistrationParams
+    from common.params import REGISTRATION_RULES
 
-    params = STRICT_REGISTRATION if args.registration == "strict" else RegistrationParams()
+    params = REGISTRATION_RULES[args.registration]
     if args.prior_weight is not None:
         params = dataclasses.replace(params, prior_weight=args.prior_weight)
     print(f"registration: {args.registration}, prior_weight {params.prior_weight:g}")

@@ -314,10 +314,13 @@ class AntipodalParams:
         image of the non-free region whose front-most voxel is occupied
         (:meth:`~services.planner.occupancy.OccupancyGrid.front_share`): a view that would
         meet only surface nobody has seen shares nothing with the model to register on
-        (``distinct``). 0.05: set on the block, the stone and the foam brick over nine
-        scanner seeds (summed mean views 297.75 -> 294.88; 0.02: 296.12; at seeds 0-4
-        0.05: 165.12, 0.1: 166.38, off: 167.50; docs/results_suite_notes.md, session 7);
-        0 turns it off.
+        (``distinct``). 0.2: set for the strict registration (the default since session 10)
+        on the block, the stone and the foam brick over scanner seeds 0-4 (summed mean views
+        181.13 at 0.05, 170.12 at 0.2, 169.49 at 0.3, within noise of 0.2; held out, seeds
+        0-4, 0.2: 149.00 against 188.01 at 0.05; docs/registration.md, "A planner set for the
+        strict rule"). Under the lenient rule
+        0.05 was best (seeds 0-4: 165.12, 0.1: 166.38, off: 167.50;
+        docs/results_suite_notes.md, session 7). 0 turns it off.
     """
 
     occupancy: OccupancyParams = field(default_factory=OccupancyParams)
@@ -336,7 +339,7 @@ class AntipodalParams:
     rejected_near_deg: float = 25.0
     registrable_share: float = 0.0
     registrable_facing: float = 0.1
-    front_share_scale: float = 0.05
+    front_share_scale: float = 0.2
     max_elements: int = 2000
 
 
