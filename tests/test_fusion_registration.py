@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
@@ -341,6 +343,9 @@ def test_the_pose_prior_holds_a_sliding_rotation_near_the_nominal_pose():
     # The pebble's view 4 onto view 9 (scanner seed 0, 2 mm / 1 deg pose error): without a
     # prior ICP turns the scan ~9 deg along the smooth surface, past the 1 deg it was off;
     # the declared error as a prior keeps it within a few degrees (docs/registration.md).
+    # Under the lenient rule, which accepts the slid registration; the strict default rejects
+    # it as ``unresolved`` (checked at the end).
+    from common.params import LENIENT_REGISTRATION
     from services.fusion.fusion import fuse_scan
     from services.scanner.scanner import Scanner
 
@@ -348,10 +353,13 @@ def test_the_pose_prior_holds_a_sliding_rotation_near_the_nominal_pose():
     first, second = scanner.capture(9), scanner.capture(4)
     errors = {}
     for w in (0.0, 0.01):
-        params = RegistrationParams(prior_weight=w)
+        params = dataclasses.replace(LENIENT_REGISTRATION, prior_weight=w)
         state, _ = fuse_scan(None, first, params)
         _, report = fuse_scan(state, second, params)
         assert report.accepted, report.reason
         errors[w] = report.pose_error_deg
     assert errors[0.0] > 7.0
     assert errors[0.01] < 0.5 * errors[0.0]
+    state, _ = fuse_scan(None, first, RegistrationParams())
+    _, report = fuse_scan(state, second, RegistrationParams())
+    assert not report.accepted and report.rule == "unresolved", report.reason

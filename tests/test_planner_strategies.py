@@ -257,16 +257,18 @@ def test_antipodal_scales_the_score_by_the_front_share(block):
 
     from services.planner.strategies import AntipodalParams
 
-    assert AntipodalParams().front_share_scale == 0.05  # set: docs/results_suite_notes.md
+    # set for the strict registration: docs/registration.md, "A planner set for the strict rule"
+    assert AntipodalParams().front_share_scale == 0.2
     sphere = block.view_sphere
     s = _antipodal_after_the_first_view(block)
     D = sphere.directions
     travel, pairs = s._travel(sphere), s.pairs()
     s.params = dataclasses.replace(s.params, front_share_scale=0.0)
     off = s._scores(D, travel, pairs)[0]
-    s.params = dataclasses.replace(s.params, front_share_scale=0.05)
-    on = s._scores(D, travel, pairs)[0]
     base = off + s.params.travel_weight * travel / np.pi
-    factor = np.minimum(1.0, s.grid.front_share(D) / 0.05)
-    np.testing.assert_allclose(on, base * factor - s.params.travel_weight * travel / np.pi)
-    assert (factor < 1).any() and (factor == 1).any()
+    for scale in (0.05, 0.2):
+        s.params = dataclasses.replace(s.params, front_share_scale=scale)
+        on = s._scores(D, travel, pairs)[0]
+        factor = np.minimum(1.0, s.grid.front_share(D) / scale)
+        np.testing.assert_allclose(on, base * factor - s.params.travel_weight * travel / np.pi)
+        assert (factor < 1).any() and (factor == 1).any()

@@ -169,8 +169,10 @@ def test_a_killed_planner_resumes_a_model_strategy_run_from_its_logged_clouds(ce
     ``nbv replay`` recomputes the resumed run from the logs."""
     from services.runtime.replay import replay
 
-    fields = {"strategy": "antipodal", "initial_azimuth_deg": 135.0, "criterion": "report",
-              "quality_threshold": 0.95}
+    # From azimuth 90 at Q >= 0.97 antipodal needs 3 views (the strict registration and
+    # front share of session 10; from 135 at 0.95 it now needs 2).
+    fields = {"strategy": "antipodal", "initial_azimuth_deg": 90.0, "criterion": "report",
+              "quality_threshold": 0.97}
     ref, _ = run(cell, "antipodal-undisturbed", **fields)
     result, wall = run(cell, "crash-antipodal", "planner", **fields)
     print(f"\nkill -9 planner during an antipodal run: {len(result.views)} views "

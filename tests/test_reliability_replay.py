@@ -206,3 +206,21 @@ def test_replay_of_a_directory_without_a_planner_log_is_an_error(tmp_path):
     proc = nbv_replay(str(tmp_path))
     assert proc.returncode == 2
     assert "expected a run directory holding planner.log" in proc.stderr
+
+
+def test_a_logged_view_whose_scan_is_missing_is_an_error_not_a_mismatch(logged_run, tmp_path):
+    # The planner's log names view 14 as scanned, but no log holds its scan: a broken log
+    # (replay cannot recompute that step), unlike a recomputation that leaves the logged
+    # views (a mismatch: tests/test_reliability_crash.py, another friction coefficient).
+    from services.runtime.replay import replay
+
+    root, result = logged_run
+    last = result.views[-1]["id"]
+    (tmp_path / "cut").mkdir()
+    (tmp_path / "cut" / "planner.log").write_bytes((root / "golden" / "planner.log").read_bytes())
+    log = RunLog(tmp_path, "cut", "fusion")
+    for rec in read_records(root / "golden" / "fusion.log"):
+        if not (rec.kind == "scan" and int(rec.msgs["scan"].view_id) == last):
+            log.append(rec.kind, dict(rec.data), **rec.msgs)
+    with pytest.raises(ValueError, match=f"expected a logged scan of view {last}, got scans"):
+        replay(tmp_path / "cut", rrd=False)

@@ -123,7 +123,9 @@ def replay(run_dir: str | Path, rrd: str | Path | None = None, perception=None,
     FileNotFoundError
         ``run_dir`` holds no ``planner.log``.
     ValueError
-        The log lacks the request or the view sphere, or a scan the run needs.
+        The log lacks the request or the view sphere, or the scan of a view its observations
+        name. (A recomputation that chooses a view the run never scanned is a mismatch: the
+        replay stops there, ``ok`` false.)
     """
     from common.keys import KeySpace
     from common.params import PerceptionParams
@@ -169,8 +171,15 @@ def replay(run_dir: str | Path, rrd: str | Path | None = None, perception=None,
         if view_id not in scans:
             if logged_result is None:
                 return None  # the run was interrupted before this scan: replay what there is
-            raise ValueError(f"{run_dir}: expected a logged scan of view {view_id}, got scans "
-                             f"of views {sorted(scans)}")
+            k = len(out.views)
+            if k < len(observed) and int(observed[k].data["row"]) == row:
+                raise ValueError(f"{run_dir}: expected a logged scan of view {view_id}, got "
+                                 f"scans of views {sorted(scans)}")
+            # the recomputed decisions left the logged run's views: a mismatch, not a broken log
+            out.mismatches.append(f"step {k}: recomputed view {view_id}, which the logged run "
+                                  f"never scanned (it scanned views {sorted(scans)}); replay "
+                                  f"stops there")
+            return None
         return scans[view_id]
 
     def on_step(scan, step, outcome, result) -> None:
