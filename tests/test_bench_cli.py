@@ -25,7 +25,7 @@ def test_registration_step_beside_the_open3d_baseline():
     from services.bench.fusion import bench_step_vs_open3d
 
     rows = bench_step_vs_open3d(sizes=(15_000,), sources=("synthetic",), repeats=1)
-    assert [r["normals_method"] for r in rows] == ["legacy", "tensor"]
+    assert [r["normals_method"] for r in rows] == ["tensor", "legacy"]  # the default first
     for row in rows:
         _check_step_row(row)
 
@@ -47,7 +47,7 @@ def test_registration_step_on_the_bunny_thinned_either_way(data_dir):
     for thinning in ("grid", "voxel"):
         rows = bench_step_vs_open3d(sizes=(15_000,), sources=("bunny",), repeats=1,
                                     thinning=thinning)
-        assert [r["normals_method"] for r in rows] == ["legacy", "tensor"]
+        assert [r["normals_method"] for r in rows] == ["tensor", "legacy"]  # the default first
         for row in rows:
             assert row["rule"] == "accepted" and row["step_error_mm"] < 0.1
         sizes[thinning] = rows[0]["n_points"]

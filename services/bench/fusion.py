@@ -23,6 +23,7 @@ import argparse
 import json
 import sys
 import time
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -224,14 +225,19 @@ def _case_registration(case: Case, repeats: int) -> dict:
 STEP_TARGETS_MS = {15_000: 40.0, 40_000: 100.0}
 
 
-def time_registration_step(case: Case, repeats: int = 5, normals_method: str = "legacy"
+def time_registration_step(case: Case, repeats: int = 5, normals_method: str | None = None
                            ) -> dict:
     """The whole registration step of one scan, as fusion runs it: the scan's normals, then
-    :func:`~services.fusion.registration.register` with its checks (milliseconds)."""
+    :func:`~services.fusion.registration.register` with its checks (the default
+    ``RegistrationParams``, the strict acceptance; ``normals_method`` None: the default
+    normals), milliseconds."""
     from common.params import RegistrationParams
     from services.fusion.registration import estimate_normals, register
 
-    p = RegistrationParams(normals_method=normals_method)
+    p = RegistrationParams()
+    if normals_method is not None:
+        p = dataclasses.replace(p, normals_method=normals_method)
+    normals_method = p.normals_method
     radius = p.normal_radius_factor * case.scan.spacing_m
     d = case.scan.view_direction
 
@@ -291,8 +297,10 @@ def _pose_error(T_correction, case: Case) -> dict:
 
 def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bunny"),
                          repeats: int = 5, thinning: str = "grid") -> list[dict]:
-    """Rows of the registration step beside open3d's point-to-plane baseline (issue 12)."""
+    """Rows of the registration step beside open3d's point-to-plane baseline (issue 12): the
+    default normals, then each other method (its name appended to the case)."""
     from common.data import data_dir
+    from common.params import NORMALS_METHODS, RegistrationParams
 
     rows = []
     for source in sources:
@@ -303,8 +311,10 @@ def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bu
             case = make_case(n, source, thinning=thinning)
             base = time_open3d_baseline(case, repeats)
             target = STEP_TARGETS_MS.get(n)
-            # the default (legacy normals), then the opt-in tensor normals
-            for method, suffix in (("legacy", ""), ("tensor", " tensor")):
+            # the default normals (tensor since session 10), then the legacy ones beside them
+            default = RegistrationParams().normals_method
+            others = [m for m in NORMALS_METHODS if m != default]
+            for method, suffix in ((default, ""), *((m, f" {m}") for m in others)):
                 ours = time_registration_step(case, repeats, method)
                 rows.append({"case": case.name + suffix, "n_points": len(case.scan_points),
                              "normals_method": method,
