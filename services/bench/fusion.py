@@ -20,10 +20,10 @@ The ``time_*`` functions take prepared inputs, so a caller can time one stage at
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
