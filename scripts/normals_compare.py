@@ -1,7 +1,7 @@
 """Normal estimation for registration: open3d legacy vs open3d tensor vs small_gicp (issue 12).
 
-``services.fusion.registration.estimate_normals`` does the first two (``method="legacy"``, the
-default, or ``"tensor"``, ``RegistrationParams.normals_method``).
+``services.fusion.registration.estimate_normals`` does the first two (``method="legacy"`` or
+``"tensor"``, the default since session 10, ``RegistrationParams.normals_method``).
 
 Times each on the bench's bunny clouds (``services.bench.fusion.bunny_case``: bun045 at about
 15k and 40k points), prints how far its normals are from the legacy hybrid search's (the
@@ -61,7 +61,7 @@ def _orient(N, towards):
 
 
 def candidates() -> dict:
-    found = {"open3d legacy (default)": legacy, "open3d tensor (opt-in)": tensor}
+    found = {"open3d legacy": legacy, "open3d tensor (default)": tensor}
     if importlib.util.find_spec("small_gicp") is not None:
         found["small_gicp kNN"] = small_gicp_knn
     else:

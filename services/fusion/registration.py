@@ -150,16 +150,17 @@ class RegistrationResult:
 
 
 def estimate_normals(points, radius_m: float, max_nn: int = 30, towards=None,
-                     method: str = "legacy") -> np.ndarray:
+                     method: str = "tensor") -> np.ndarray:
     """Unit surface normals from local plane fits (open3d).
 
     Each normal is the least-variance direction of the point's ``max_nn`` nearest neighbours
-    within ``radius_m`` (open3d's hybrid search). ``method``: ``"legacy"`` (the default,
-    ``open3d.geometry.PointCloud.estimate_normals``) or ``"tensor"``
-    (``open3d.t.geometry.PointCloud.estimate_normals``: the same neighbourhoods and normals to
-    1e-10, in two thirds of the time on the bunny scans, ``docs/registration.md``, "Normals";
-    opt-in because those last bits change borderline decisions downstream, so every figure
-    measured with ``legacy`` would need measuring again). A k-nearest search without the
+    within ``radius_m`` (open3d's hybrid search). ``method``: ``"tensor"`` (the default, as
+    ``RegistrationParams.normals_method``'s since session 10,
+    ``open3d.t.geometry.PointCloud.estimate_normals``) or ``"legacy"``
+    (``open3d.geometry.PointCloud.estimate_normals``): the same neighbourhoods and normals to
+    1e-10, the tensor code in two thirds of the time on the bunny scans (``docs/registration.md``,
+    "Normals"); the last bits differ, and with them borderline decisions downstream, so the
+    figures of sessions 1-9 reproduce with ``legacy``. A k-nearest search without the
     radius (small_gicp) was measured and rejected: its normals differ at silhouettes and
     depth jumps, and the strict acceptance then took 9 wrong bunny registrations instead of 1.
 

@@ -28,7 +28,7 @@ sensor's usable incidence, 1 when facing) if nothing occupied is in front of it;
 completes with a small chance per newly observed share of its worse-seen side, combined as a
 noisy-or over the pairs: ``P(one view)``, and ``P(this view, then the best second)`` over a
 shortlist. The score is ``(1 - l) P1 + l P2`` plus a share of the normalised information gain,
-times ``min(1, front share / 0.05)`` (the part of the view's image of the non-free region the
+times ``min(1, front share / 0.2)`` (the part of the view's image of the non-free region the
 model already holds: a view meeting only unseen surface would share nothing to register on;
 opt-in beside it, the predicted chance that the view's scan registers, ``registrable_share``),
 minus a small travel term; views near one that failed to register are discounted. No
