@@ -150,12 +150,21 @@ def loop_params_from_args(args: argparse.Namespace) -> LoopParams:
 
 def add_registration_args(parser: argparse.ArgumentParser) -> None:
     """``--registration strict|lenient``: the acceptance rule of registration
-    (:data:`common.params.REGISTRATION_RULES`, docs/registration.md)."""
-    parser.add_argument_group("registration").add_argument(
+    (:data:`common.params.REGISTRATION_RULES`, docs/registration.md);
+    ``--multiview-min-views N``: the joint refinement of all views' poses once the model holds
+    N views (``RegistrationParams.multiview_min_views``)."""
+    g = parser.add_argument_group("registration")
+    g.add_argument(
         "--registration", choices=("strict", "lenient"), default="strict",
         help="acceptance of a registration: 'strict' (the default: degenerate scans solved "
              "again from perturbed starts, weak small overlaps rejected) or 'lenient' (the "
              "rule before session 10, which accepts some wrong registrations; legacy normals)")
+    g.add_argument(
+        "--multiview-min-views", type=int, default=None, metavar="N",
+        help="once the model holds N views, refine every view's pose together after each "
+             "accepted scan and fuse the model again from them (a pose graph over the "
+             "pairwise registrations; 0, the default: off; docs/registration.md, "
+             "'Multi-view refinement')")
 
 
 def add_horizon_arg(group) -> None:
@@ -214,6 +223,13 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
         search = base.executable_search if criterion is None else criterion == "executable"
     rule = getattr(args, "registration", None)
     registration = base.registration if rule is None else REGISTRATION_RULES[rule]
+    multiview = getattr(args, "multiview_min_views", None)
+    if multiview is not None:
+        try:  # RegistrationParams checks the range; the error names the flag too
+            registration = dataclasses.replace(registration, multiview_min_views=multiview)
+        except ValueError as exc:
+            raise ValueError(f"--multiview-min-views: expected an int in [0, 1000] (0: off), "
+                             f"got {multiview!r} ({exc})") from None
     executable = base.executable
     horizon = getattr(args, "horizon_tolerance_deg", None)
     if horizon is not None:

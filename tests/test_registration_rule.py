@@ -1,0 +1,78 @@
+"""The registration rule as a default and as flags (issue 12, session 10): the strict
+acceptance and the tensor normals are the defaults; ``--registration lenient`` restores the
+rule of sessions 1-9; ``--multiview-min-views`` turns the joint refinement on."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from common.params import (
+    LENIENT_REGISTRATION,
+    REGISTRATION_RULES,
+    STRICT_REGISTRATION,
+    PerceptionParams,
+    RegistrationParams,
+)
+from common.params_cli import add_registration_args, perception_params_from_args
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _parse(*argv: str):
+    ap = argparse.ArgumentParser()
+    add_registration_args(ap)
+    return perception_params_from_args(ap.parse_args(list(argv))).registration
+
+
+def test_the_strict_rule_and_the_tensor_normals_are_the_defaults():
+    p = RegistrationParams()
+    assert p == STRICT_REGISTRATION == PerceptionParams().registration
+    assert (p.resolve_starts, p.min_degenerate_fitness, p.min_weakest_information,
+            p.normals_method) == (3, 0.2, 5e-4, "tensor")
+    # the lenient rule differs in exactly the acceptance fields and the normals
+    lenient = LENIENT_REGISTRATION
+    assert (lenient.resolve_starts, lenient.min_degenerate_fitness,
+            lenient.min_weakest_information, lenient.normals_method) == (0, 0.0, 0.0, "legacy")
+    import dataclasses
+
+    same = {f.name for f in dataclasses.fields(p)} - {
+        "resolve_starts", "min_degenerate_fitness", "min_weakest_information", "normals_method"}
+    assert all(getattr(p, n) == getattr(lenient, n) for n in same)
+    assert set(REGISTRATION_RULES) == {"strict", "lenient"}
+
+
+def test_the_flags_choose_the_rule_and_the_multiview_refinement():
+    assert _parse() == STRICT_REGISTRATION
+    assert _parse("--registration", "lenient") == LENIENT_REGISTRATION
+    assert _parse("--registration", "strict") == STRICT_REGISTRATION
+    p = _parse("--registration", "lenient", "--multiview-min-views", "3")
+    assert p.multiview_min_views == 3 and p.resolve_starts == 0  # on top of the rule
+    assert _parse("--multiview-min-views", "0").multiview_min_views == 0
+    with pytest.raises(ValueError, match="--multiview-min-views: expected an int"):
+        _parse("--multiview-min-views", "-1")
+    with pytest.raises(SystemExit):  # "default" was the old name of the lenient rule
+        _parse("--registration", "default")
+
+
+def test_nbv_grasp_with_the_refinement_fuses_the_model_again(tmp_path):
+    # the flag reaches the fusion core through the command: three block views registered,
+    # refined together once the model holds two, and the model fused again from the refined
+    # poses (other points than the chain's)
+    out = {}
+    for flags in ([], ["--multiview-min-views", "2"]):
+        proc = subprocess.run(
+            [sys.executable, "-m", "services.cli", "grasp", "--object", "block", "--views",
+             "5", "13", "6", "--json", *flags], cwd=REPO, capture_output=True, text=True,
+            timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        out[bool(flags)] = json.loads(proc.stdout)
+    for doc in out.values():
+        assert [r["accepted"] for r in doc["registration"]] == [True, True, True]
+        assert doc["best"] is not None
+    assert out[True]["points"] != out[False]["points"]
