@@ -3,6 +3,7 @@
 Usage (from the repository root, after ``bash scripts/setup.sh``)::
 
     .venv/bin/python scripts/make_results.py [--quick] [--objects block stone ...]
+                                               [--registration lenient|strict]
 
 Writes ``docs/results.md``, its plots under ``docs/img/`` and the raw JSON under ``runs/results/``
 (not committed). ``--quick`` runs only the built-in objects.
@@ -22,7 +23,12 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from common.data import data_dir  # noqa: E402
-from common.params import LoopParams, PerceptionParams, VoteParams  # noqa: E402
+from common.params import (  # noqa: E402
+    REGISTRATION_RULES,
+    LoopParams,
+    PerceptionParams,
+    VoteParams,
+)
 from services.commands.evaluate import evaluate  # noqa: E402
 
 #: The report's Appendix C (Tables C.1, C.2): total views per initial azimuth.
@@ -78,6 +84,12 @@ def make_scanner(src: str, cond: dict, seed: int):
         pose_error_deg=cond["pose_deg"], seed=seed, up="y" if "bunny" in src else "z"))
 
 
+#: The registration rule of every run (``--registration``): ``lenient``, the report's own
+#: (ICP with its overlap gate, no acceptance evidence; the project's default before session
+#: 10), or ``strict``, the project's default since (docs/registration.md).
+REGISTRATION = ["lenient"]
+
+
 def params(cond: dict):
     import dataclasses
 
@@ -87,10 +99,13 @@ def params(cond: dict):
     ch = {}
     if cond["mu"] is not None:
         ch["mu"] = cond["mu"]
-    # The report's loop (its criterion, Q): these tables reproduce and extend the report.
+    # The report's loop (its criterion, Q, and its registration: ICP with the overlap gate,
+    # the lenient rule, unless --registration says otherwise): these tables reproduce and
+    # extend the report.
     loop = LoopParams(criterion="report", quality_threshold=cond["threshold"], max_views=12,
                       vote=VoteParams())
-    return loop, PerceptionParams(grasps=dataclasses.replace(gp, **ch), executable_search=False)
+    return loop, PerceptionParams(grasps=dataclasses.replace(gp, **ch), executable_search=False,
+                                  registration=REGISTRATION_RULES[REGISTRATION[0]])
 
 
 def run_all(quick: bool, only: list[str] | None, random_seeds: int, oracle_depth: int) -> dict:
@@ -156,7 +171,8 @@ def pairs_section(img: Path) -> list[str]:
     from services.planner.pairs import pair_tables, plot_pairs
 
     out = ["## Every pair of views (the report's Appendices A and B)", "",
-           "`nbv pairs --object block --plot docs/img/pairs_block.png`: row = first view (the "
+           f"`nbv pairs --object block --registration {REGISTRATION[0]} --plot "
+           "docs/img/pairs_block.png`: row = first view (the "
            "model), column = second view registered onto it, views numbered as in Table A.1. "
            "Report conditions (17 cells, mu and threshold defaults), with the scanner's pose "
            "error (2 mm / 1 deg per axis).", "",
@@ -231,9 +247,13 @@ after a change.
 
 
 def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) -> None:
+    rule = ("the report's registration (`--registration lenient`, the default here: ICP "
+            "with the overlap gate; the project's own default is the strict rule, "
+            "docs/registration.md)" if REGISTRATION[0] == "lenient"
+            else "the strict registration (`--registration strict`)")
     lines = ["# Results: the report's experiments and ours", "",
              "Regenerate with `.venv/bin/python scripts/make_results.py` (about 15-30 min "
-             "on 2 cores; raw JSON in `runs/results/`).", ""]
+             f"on 2 cores; raw JSON in `runs/results/`). Every run here uses {rule}.", ""]
     lines += _report_side_by_side(results)
     lines += pairs or []
     for cname, per_obj in results.items():
@@ -312,7 +332,11 @@ def main() -> int:
     ap.add_argument("--oracle-depth", type=int, default=4)
     ap.add_argument("--from-json", metavar="FILE",
                     help="rebuild the doc from a saved runs/results/results.json")
+    ap.add_argument("--registration", choices=("lenient", "strict"), default="lenient",
+                    help="the registration rule of every run: the report's (lenient, the "
+                         "default here) or the project's default (strict)")
     a = ap.parse_args()
+    REGISTRATION[0] = a.registration
     raw = ROOT / "runs" / "results"
     raw.mkdir(parents=True, exist_ok=True)
     if a.from_json:
