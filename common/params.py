@@ -7,20 +7,43 @@ vote). The cores take the leaf dataclasses as plain typed arguments; the CLI fla
 services and ``nbv evaluate`` all build from these defaults, so a default changed here
 changes everywhere. SI units: metres, radians unless a name says ``_deg``/``_mm``.
 
-Like KISS-ICP's config tree: frozen dataclasses validated on construction, no I/O.
+Like KISS-ICP's config tree: frozen dataclasses validated on construction, no I/O but one
+environment variable read at import: ``NBV_DEFAULTS`` (:data:`DEFAULTS`), which selects the
+defaults of an earlier session so that the figures measured with them reproduce.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field, fields, replace
+
+#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session10`` (the current ones, also when the
+#: variable is unset or empty) and ``session9`` (those of sessions 1-9: the lenient
+#: registration with open3d's legacy normals, ``antipodal``'s front share 0.05;
+#: docs/architecture.md, "Defaults that changed").
+DEFAULTS_SETS = ("session10", "session9")
+
+
+def _defaults_set() -> str:
+    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session10"
+    if value not in DEFAULTS_SETS:
+        raise ValueError(f"NBV_DEFAULTS: expected one of {DEFAULTS_SETS} (or unset), got "
+                         f"{value!r}")
+    return value
+
+
+#: The defaults in force (``NBV_DEFAULTS``, read once at import).
+DEFAULTS = _defaults_set()
+_SESSION9 = DEFAULTS == "session9"
 
 __all__ = ["DepthCamera", "SENSOR_KINDS", "SensorModel", "ScannerParams", "RegistrationParams",
            "PatchParams", "GraspParams", "GripperParams", "ROBOTIQ_2F_140", "STUDY_PADS",
            "GRIPPERS", "gripper_preset",
            "VisibilityParams", "ExecutableParams", "PerceptionParams", "VoteParams", "LoopParams",
            "NbvParams", "METHODS", "NORMALS_METHODS", "EARLIER_GRASPS", "CRITERIA", "GRAVITY_M_S2",
-           "STRICT_REGISTRATION", "LENIENT_REGISTRATION", "REGISTRATION_RULES",
+           "STRICT_REGISTRATION", "LENIENT_REGISTRATION", "REGISTRATION_RULES", "DEFAULTS",
+           "DEFAULTS_SETS",
            "DecompositionParams", "PhysicsParams"]
 
 #: Registration methods (:attr:`RegistrationParams.method`).
@@ -317,12 +340,12 @@ class RegistrationParams:
     min_constrained: int = 3
     normal_radius_factor: float = 3.0
     normal_max_nn: int = 30
-    normals_method: str = "tensor"
-    resolve_starts: int = 3
+    normals_method: str = "legacy" if _SESSION9 else "tensor"
+    resolve_starts: int = 0 if _SESSION9 else 3
     agree_factor: float = 0.1
     free_eigen_ratio: float = 1e-3
-    min_degenerate_fitness: float = 0.2
-    min_weakest_information: float = 5e-4
+    min_degenerate_fitness: float = 0.0 if _SESSION9 else 0.2
+    min_weakest_information: float = 0.0 if _SESSION9 else 5e-4
     resolve_seed: int = 0
     multiview_min_views: int = 0
     multiview_robust_k: float = 1.0
@@ -405,7 +428,10 @@ class RegistrationParams:
 #: 225 registrations it accepts 0 wrong ones where :data:`LENIENT_REGISTRATION` accepts 18
 #: (``python -m services.bench.acceptance``). It costs views where early scans register
 #: weakly (the stone): the planner's ``AntipodalParams.front_share_scale`` (0.2) is set for it.
-STRICT_REGISTRATION = RegistrationParams()
+#: (With ``NBV_DEFAULTS=session9``: this acceptance with the legacy normals, session 9's opt-in
+#: strict rule.)
+STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2,
+                                         min_weakest_information=5e-4)
 
 #: The registration of sessions 1-9 (the report-era acceptance: the overlap gate, the
 #: kinematic bound and the degeneracy freeze only; open3d's legacy normals). It accepts

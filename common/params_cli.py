@@ -155,10 +155,11 @@ def add_registration_args(parser: argparse.ArgumentParser) -> None:
     N views (``RegistrationParams.multiview_min_views``)."""
     g = parser.add_argument_group("registration")
     g.add_argument(
-        "--registration", choices=("strict", "lenient"), default="strict",
-        help="acceptance of a registration: 'strict' (the default: degenerate scans solved "
-             "again from perturbed starts, weak small overlaps rejected) or 'lenient' (the "
-             "rule before session 10, which accepts some wrong registrations; legacy normals)")
+        "--registration", choices=("strict", "lenient"), default=None,
+        help="acceptance of a registration: 'strict' (degenerate scans solved again from "
+             "perturbed starts, weak small overlaps rejected) or 'lenient' (the rule before "
+             "session 10, which accepts some wrong registrations; legacy normals); default: "
+             "the parameter tree's (strict; NBV_DEFAULTS=session9: lenient)")
     g.add_argument(
         "--multiview-min-views", type=int, default=None, metavar="N",
         help="once the model holds N views, refine every view's pose together after each "

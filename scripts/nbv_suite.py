@@ -133,10 +133,10 @@ def overrides() -> dict:
 MAX_VIEWS = 12
 
 
-def params(cond: dict, criterion: str = "report", registration: str = "strict"):
+def params(cond: dict, criterion: str = "report", registration: str | None = None):
     """``(LoopParams, PerceptionParams)`` of a condition; ``registration``: the acceptance
-    rule's name (``common.params.REGISTRATION_RULES``: ``strict``, the default, or
-    ``lenient``, the rule before session 10)."""
+    rule's name (``common.params.REGISTRATION_RULES``: ``strict`` or ``lenient``, the rule
+    before session 10; None: the tree's default ``RegistrationParams``)."""
     import dataclasses
 
     from common.params import REGISTRATION_RULES, GraspParams, LoopParams, PerceptionParams
@@ -148,8 +148,9 @@ def params(cond: dict, criterion: str = "report", registration: str = "strict"):
     # criterion's default) and the weight rule.
     threshold = cond["threshold"] if criterion == "report" else cond.get("q_gravity")
     perc = PerceptionParams(grasps=dataclasses.replace(GraspParams(), **ch),
-                            executable_search=criterion == "executable",
-                            registration=REGISTRATION_RULES[registration])
+                            executable_search=criterion == "executable")
+    if registration is not None:
+        perc = dataclasses.replace(perc, registration=REGISTRATION_RULES[registration])
     if REGISTRATION_SET:
         perc = dataclasses.replace(perc, registration=dataclasses.replace(
             perc.registration, **REGISTRATION_SET))
@@ -159,7 +160,7 @@ def params(cond: dict, criterion: str = "report", registration: str = "strict"):
 
 def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
             criterion: str = "report", scanner_seed: int = 0,
-            registration: str = "strict") -> dict:
+            registration: str | None = None) -> dict:
     """One (object, condition, strategy) cell: a run from each initial view (``random``:
     ``random_seeds`` of them each), the scanner's noise and pose errors drawn from
     ``scanner_seed``; ``registration`` as :func:`params`."""
@@ -178,11 +179,22 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
                        oracle_budget=cond.get("oracle_budget", 1500), timings=True)
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
     doc["scanner_seeds"] = [scanner_seed]
-    doc["registration"] = registration
+    doc["registration"] = registration_name(registration)
     flags = overrides()
     if flags:
         doc["overrides"] = flags
     return doc
+
+
+def registration_name(registration: str | None) -> str:
+    """The rule a suite entry records: the flag's, or the tree's default by name (``strict``,
+    ``lenient``, or ``custom`` when the defaults match neither)."""
+    from common.params import REGISTRATION_RULES, RegistrationParams
+
+    if registration is not None:
+        return registration
+    default = RegistrationParams()
+    return next((n for n, p in REGISTRATION_RULES.items() if p == default), "custom")
 
 
 #: The rule of a suite entry written before entries recorded it (session 10): the default of
@@ -308,10 +320,11 @@ def main() -> int:
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--scanner-seed", type=int, default=0,
                     help="seed of the scanner's noise and pose errors (the suite: 0)")
-    ap.add_argument("--registration", choices=("strict", "lenient"), default="strict",
+    ap.add_argument("--registration", choices=("strict", "lenient"), default=None,
                     help="the registration's acceptance (common.params.REGISTRATION_RULES: "
-                         "strict, issue 12's and the default; lenient, the rule before "
-                         "session 10, legacy normals)")
+                         "strict, issue 12's; lenient, the rule before session 10, legacy "
+                         "normals); default: the parameter tree's (strict; "
+                         "NBV_DEFAULTS=session9: lenient)")
     ap.add_argument("--antipodal-set", nargs="*", default=[], metavar="NAME=VALUE",
                     help="experiments: run antipodal with these AntipodalParams fields "
                          "changed (numbers or fractions), e.g. registrable_share=1/30")

@@ -112,10 +112,17 @@ def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monke
     from common.params import STRICT_REGISTRATION, LoopParams, RegistrationParams
     from services.planner.planner import make_strategy
 
+    from common.params import LENIENT_REGISTRATION
+
     _, perc = suite.params(suite.SUITE["x35"], "executable", "strict")
     assert perc.registration == STRICT_REGISTRATION
+    _, perc = suite.params(suite.SUITE["x35"], "executable", "lenient")
+    assert perc.registration == LENIENT_REGISTRATION
     _, perc = suite.params(suite.SUITE["x35"], "executable")
     assert perc.registration == RegistrationParams()
+    # an entry records its rule by name, the tree's default too
+    assert [suite.registration_name(r) for r in ("lenient", "strict", None)] == \
+        ["lenient", "strict", "strict"]
     # --antipodal-set wraps AntipodalParams for this process: the strategy the loop builds
     # carries the override (a fraction is read exactly), the gripper-derived fields stay
     monkeypatch.setattr(strategies, "AntipodalParams", strategies.AntipodalParams)
@@ -183,3 +190,19 @@ def test_pool_refuses_runs_made_with_other_experiment_flags(suite, tmp_path):
         suite.pool([str(files[0]), str(files[1])])
     pooled = suite.pool([str(files[1]), str(files[2])])
     assert pooled["x35"]["block"]["antipodal"]["overrides"] == flagged
+
+
+def test_pool_refuses_runs_of_different_registration_rules(suite, tmp_path):
+    a = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [0],
+                                         "registration": "strict"}}}}
+    b = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [1],
+                                         "registration": "lenient"}}}}
+    c = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [2]}}}}
+    files = []
+    for name, doc in (("a", a), ("b", b), ("c", c)):
+        files.append(tmp_path / f"{name}.json")
+        files[-1].write_text(json.dumps(doc))
+    for other in files[1:]:  # another rule, or none recorded (a file before session 10)
+        with pytest.raises(ValueError, match="same registration rule"):
+            suite.pool([str(files[0]), str(other)])
+    assert suite.pool([str(files[0])])["x35"]["block"]["antipodal"]["registration"] == "strict"

@@ -76,3 +76,32 @@ def test_nbv_grasp_with_the_refinement_fuses_the_model_again(tmp_path):
         assert [r["accepted"] for r in doc["registration"]] == [True, True, True]
         assert doc["best"] is not None
     assert out[True]["points"] != out[False]["points"]
+
+
+def _tree_under(value: str) -> subprocess.CompletedProcess:
+    code = ("from common.params import RegistrationParams, LENIENT_REGISTRATION, "
+            "STRICT_REGISTRATION, DEFAULTS\n"
+            "from services.planner.strategies import AntipodalParams\n"
+            "p = RegistrationParams()\n"
+            "print(DEFAULTS, p == LENIENT_REGISTRATION, STRICT_REGISTRATION.normals_method, "
+            "STRICT_REGISTRATION.resolve_starts, AntipodalParams().front_share_scale)\n")
+    import os
+
+    env = {**os.environ, "NBV_DEFAULTS": value}
+    return subprocess.run([sys.executable, "-c", code], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_nbv_defaults_session9_restores_the_defaults_of_sessions_1_to_9():
+    # the figures measured before session 10 reproduce with NBV_DEFAULTS=session9 in the
+    # environment of their commands (docs/architecture.md, "Defaults that changed")
+    old = _tree_under("session9")
+    assert old.returncode == 0, old.stderr
+    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05"]
+    now = _tree_under("")
+    assert now.returncode == 0, now.stderr
+    assert now.stdout.split() == ["session10", "False", "tensor", "3", "0.2"]
+    bad = _tree_under("session8")
+    assert bad.returncode != 0
+    assert "NBV_DEFAULTS: expected one of ('session10', 'session9') (or unset), got " \
+           "'session8'" in bad.stderr

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.ndimage import binary_dilation, gaussian_filter
 
+from common.params import DEFAULTS
 from common.viewsphere import ViewSphere
 from services.planner.occupancy import FREE, OccupancyGrid, OccupancyParams
 from services.planner.voting import VoteResult
@@ -320,7 +321,8 @@ class AntipodalParams:
         0-4, 0.2: 149.00 against 188.01 at 0.05; docs/registration.md, "A planner set for the
         strict rule"). Under the lenient rule
         0.05 was best (seeds 0-4: 165.12, 0.1: 166.38, off: 167.50;
-        docs/results_suite_notes.md, session 7). 0 turns it off.
+        docs/results_suite_notes.md, session 7; ``NBV_DEFAULTS=session9`` restores it).
+        0 turns it off.
     """
 
     occupancy: OccupancyParams = field(default_factory=OccupancyParams)
@@ -339,7 +341,7 @@ class AntipodalParams:
     rejected_near_deg: float = 25.0
     registrable_share: float = 0.0
     registrable_facing: float = 0.1
-    front_share_scale: float = 0.2
+    front_share_scale: float = 0.05 if DEFAULTS == "session9" else 0.2
     max_elements: int = 2000
 
 
