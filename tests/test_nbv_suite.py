@@ -109,10 +109,13 @@ def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monke
     import argparse
 
     import services.planner.strategies as strategies
-    from common.params import STRICT_REGISTRATION, LoopParams, RegistrationParams
+    from common.params import (
+        LENIENT_REGISTRATION,
+        STRICT_REGISTRATION,
+        LoopParams,
+        RegistrationParams,
+    )
     from services.planner.planner import make_strategy
-
-    from common.params import LENIENT_REGISTRATION
 
     _, perc = suite.params(suite.SUITE["x35"], "executable", "strict")
     assert perc.registration == STRICT_REGISTRATION
