@@ -480,31 +480,39 @@ is judged by it. (The report-criterion suite: docs/results_suite_report.md.)""",
 is no longer the loop's default (the executable suite: docs/results_suite.md).""",
 }
 
+#: The defaults the suites were measured with (session 10), as their markdown says.
+_DEFAULTS_NOTE = """Measured in session 10 with its defaults: the strict registration with the
+tensor normals, and `antipodal`'s front share 0.2 (docs/architecture.md, "Defaults that
+changed"; the suite of sessions 1-9 repeats with `NBV_DEFAULTS=session9`)."""
+
 _COMMANDS = {
-    "executable": """Produced by (raw figures: `/work/coord/issue11_exec_results.json`, outside the
-repository; the bunny scans only under `x35`, with 1 random seed, and without the oracle: one
-oracle node is an executable search on a fused cloud of up to 40k points, and the oracle had
-not finished the first of its 10 initial views after 7 minutes):
+    "executable": _DEFAULTS_NOTE + """
+
+Produced by (raw figures: `/work/coord/s10/exe0.json`,
+outside the repository; the bunny scans only under `x35`, with 1 random seed, and without the
+oracle: one oracle node is an executable search on a fused cloud of up to 40k points, and the
+oracle had not finished the first of its 10 initial views after 7 minutes, session 5):
 
 ```
-S="nice -n 19 .venv/bin/python scripts/nbv_suite.py"
+S="nice -n 10 .venv/bin/python scripts/nbv_suite.py"
 H="block stone YcbFoamBrick YcbGelatinBox YcbPottedMeatCan YcbTomatoSoupCan"
 $S --json BASE.json --strategies oracle seed ig random --objects $H
 $S --json ANTI.json --strategies antipodal --objects $H
 $S --json BUNNY.json --conditions x35 --objects bunny-scans \\
    --strategies antipodal seed ig random --random-seeds 1
-$S --json /work/coord/issue11_exec_results.json --merge BASE.json ANTI.json BUNNY.json \\
+$S --json /work/coord/s10/exe0.json --merge BASE.json ANTI.json BUNNY.json \\
    --from-json --markdown docs/results_suite.md --plot docs/img/views_suite.png
 ```""",
-    "report": """Produced by (raw figures: `/work/coord/issue11_results.json`, outside the
-repository):
+    "report": _DEFAULTS_NOTE + """
+
+Produced by (raw figures: `/work/coord/s10/REP.json`,
+outside the repository):
 
 ```
 S="nice -n 10 .venv/bin/python scripts/nbv_suite.py --criterion report"
-$S --json RUNS.json --strategies antipodal ig seed random
-$S --json ORACLE.json --strategies oracle
-$S --json /work/coord/issue11_results.json --merge RUNS.json ORACLE.json --from-json \\
-   --markdown docs/results_suite_report.md --plot docs/img/views_suite_report.png
+$S --json /work/coord/s10/REP.json
+$S --json /work/coord/s10/REP.json --from-json --markdown docs/results_suite_report.md \\
+   --plot docs/img/views_suite_report.png
 ```""",
 }
 
@@ -570,7 +578,10 @@ def pooled_head(results: dict, files: list[str], plot: str | None = None) -> str
     seeds = sorted({s for per_o in results.values() for per_s in per_o.values()
                     for e in per_s.values() for s in e["scanner_seeds"]})
     names = " ".join(Path(f).name for f in files)
+    rules = sorted({e.get("registration", UNRECORDED_RULE) for per_o in results.values()
+                    for per_s in per_o.values() for e in per_s.values()})
     return (f"## The suite pooled over scanner seeds {', '.join(map(str, seeds))}\n\n"
+            f"Registration: {', '.join(rules)}. "
             f"Every cell's runs from the suite files {names} together (each a run of "
             f"`scripts/nbv_suite.py --scanner-seed S`: the scanner's range noise and the "
             f"robot's pose errors drawn from seed S, everything else as in the suite); only "
