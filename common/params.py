@@ -42,7 +42,8 @@ __all__ = ["DepthCamera", "SENSOR_KINDS", "SensorModel", "ScannerParams", "Regis
            "GRIPPERS", "gripper_preset",
            "VisibilityParams", "ExecutableParams", "PerceptionParams", "VoteParams", "LoopParams",
            "NbvParams", "METHODS", "NORMALS_METHODS", "EARLIER_GRASPS", "CRITERIA", "GRAVITY_M_S2",
-           "STRICT_REGISTRATION", "LENIENT_REGISTRATION", "REGISTRATION_RULES", "DEFAULTS",
+           "STRICT_REGISTRATION", "LENIENT_REGISTRATION", "REGISTRATION_RULES",
+           "registration_rule_name", "DEFAULTS",
            "DEFAULTS_SETS",
            "DecompositionParams", "PhysicsParams"]
 
@@ -445,6 +446,13 @@ LENIENT_REGISTRATION = RegistrationParams(normals_method="legacy", resolve_start
 
 #: ``--registration`` choices: the rule's name and its parameters.
 REGISTRATION_RULES = {"strict": STRICT_REGISTRATION, "lenient": LENIENT_REGISTRATION}
+
+
+def registration_rule_name(params: RegistrationParams | None = None) -> str:
+    """The name in :data:`REGISTRATION_RULES` of ``params`` (None: the tree's default), or
+    ``"custom"`` when it is neither rule."""
+    params = RegistrationParams() if params is None else params
+    return next((n for n, p in REGISTRATION_RULES.items() if p == params), "custom")
 
 @dataclass(frozen=True)
 class PatchParams:

@@ -189,12 +189,9 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
 def registration_name(registration: str | None) -> str:
     """The rule a suite entry records: the flag's, or the tree's default by name (``strict``,
     ``lenient``, or ``custom`` when the defaults match neither)."""
-    from common.params import REGISTRATION_RULES, RegistrationParams
+    from common.params import registration_rule_name
 
-    if registration is not None:
-        return registration
-    default = RegistrationParams()
-    return next((n for n, p in REGISTRATION_RULES.items() if p == default), "custom")
+    return registration if registration is not None else registration_rule_name()
 
 
 #: The rule of a suite entry written before entries recorded it (session 10): the default of

@@ -105,3 +105,18 @@ def test_nbv_defaults_session9_restores_the_defaults_of_sessions_1_to_9():
     assert bad.returncode != 0
     assert "NBV_DEFAULTS: expected one of ('session10', 'session9') (or unset), got " \
            "'session8'" in bad.stderr
+
+
+def test_the_fusion_service_reports_its_rule_by_name():
+    # nbv status shows a service's flags; the fusion service's --registration left at the
+    # tree's default is named (strict), not shown as null
+    import types
+
+    from common.service import ServiceContext
+    from services.fusion.main import add_args
+
+    ap = argparse.ArgumentParser()
+    add_args(ap)
+    for argv, rule in (([], "strict"), (["--registration", "lenient"], "lenient")):
+        params = ServiceContext.params(types.SimpleNamespace(args=ap.parse_args(argv)))
+        assert params["registration"] == rule and params["multiview_min_views"] is None

@@ -185,14 +185,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     import dataclasses
 
-    from common.params import REGISTRATION_RULES, RegistrationParams
+    from common.params import REGISTRATION_RULES, RegistrationParams, registration_rule_name
 
     params = (RegistrationParams() if args.registration is None
               else REGISTRATION_RULES[args.registration])
     if args.prior_weight is not None:
         params = dataclasses.replace(params, prior_weight=args.prior_weight)
-    rule = args.registration or next(
-        (n for n, p in REGISTRATION_RULES.items() if p == params), "the tree's default")
+    rule = registration_rule_name(params)
     print(f"registration: {rule}, normals {params.normals_method}, prior_weight "
           f"{params.prior_weight:g}")
     trials = bunny_trials(range(args.seeds), params)
