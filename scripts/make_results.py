@@ -253,7 +253,8 @@ def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) ->
             else "the strict registration (`--registration strict`)")
     lines = ["# Results: the report's experiments and ours", "",
              "Regenerate with `.venv/bin/python scripts/make_results.py` (about 15-30 min "
-             f"on 2 cores; raw JSON in `runs/results/`). Every run here uses {rule}.", ""]
+             f"on 2 cores; raw JSON in `runs/results/`). The report's experiments on this page "
+             f"use {rule}; the suites further down name their own.", ""]
     lines += _report_side_by_side(results)
     lines += pairs or []
     for cname, per_obj in results.items():
