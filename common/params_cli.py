@@ -25,6 +25,7 @@ from common.params import (
     ScannerParams,
     SensorModel,
     VoteParams,
+    registration_rule_name,
 )
 
 __all__ = ["add_scanner_args", "scanner_params_from_args", "add_loop_args",
@@ -155,11 +156,11 @@ def add_registration_args(parser: argparse.ArgumentParser) -> None:
     N views (``RegistrationParams.multiview_min_views``)."""
     g = parser.add_argument_group("registration")
     g.add_argument(
-        "--registration", choices=("strict", "lenient"), default=None,
+        "--registration", choices=("strict", "lenient"), default=registration_rule_name(),
         help="acceptance of a registration: 'strict' (degenerate scans solved again from "
              "perturbed starts, weak small overlaps rejected) or 'lenient' (the rule before "
              "session 10, which accepts some wrong registrations; legacy normals); default: "
-             "the parameter tree's (strict; NBV_DEFAULTS=session9: lenient)")
+             "the parameter tree's, %(default)s (NBV_DEFAULTS=session9: lenient)")
     g.add_argument(
         "--multiview-min-views", type=int, default=None, metavar="N",
         help="once the model holds N views, refine every view's pose together after each "
@@ -222,8 +223,9 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
     if search is None:
         criterion = getattr(args, "criterion", None)
         search = base.executable_search if criterion is None else criterion == "executable"
-    rule = getattr(args, "registration", None)
-    registration = base.registration if rule is None else REGISTRATION_RULES[rule]
+    # the flag's default is the tree's rule by name; a tree matching neither rule is "custom"
+    registration = REGISTRATION_RULES.get(getattr(args, "registration", None),
+                                          base.registration)
     multiview = getattr(args, "multiview_min_views", None)
     if multiview is not None:
         try:  # RegistrationParams checks the range; the error names the flag too

@@ -212,9 +212,6 @@ class ServiceContext:
             elif value is not None and not isinstance(value, (int, float, str, bool)):
                 value = str(value)
             out[name] = value
-        if "registration" in out and out["registration"] is None:  # the tree's rule, by name
-            from common.params import registration_rule_name
-            out["registration"] = registration_rule_name()
         if "run_log" in out:  # the run-log root it writes to, not the flag's raw default
             from common.runlog import default_root
             root = default_root(out["run_log"])

@@ -84,13 +84,11 @@ def make_scanner(src: str, cond: dict, seed: int):
         pose_error_deg=cond["pose_deg"], seed=seed, up="y" if "bunny" in src else "z"))
 
 
-#: The registration rule of every run (``--registration``): ``lenient``, the report's own
-#: (ICP with its overlap gate, no acceptance evidence; the project's default before session
-#: 10), or ``strict``, the project's default since (docs/registration.md).
-REGISTRATION = ["lenient"]
-
-
-def params(cond: dict):
+def params(cond: dict, rule: str = "lenient"):
+    """``(LoopParams, PerceptionParams)`` of a condition; ``rule`` the registration of every
+    run (``--registration``): ``lenient``, the report's own (ICP with its overlap gate, no
+    acceptance evidence; the project's default before session 10), or ``strict``, the
+    project's default since (docs/registration.md)."""
     import dataclasses
 
     from common.params import GraspParams
@@ -105,16 +103,17 @@ def params(cond: dict):
     loop = LoopParams(criterion="report", quality_threshold=cond["threshold"], max_views=12,
                       vote=VoteParams())
     return loop, PerceptionParams(grasps=dataclasses.replace(gp, **ch), executable_search=False,
-                                  registration=REGISTRATION_RULES[REGISTRATION[0]])
+                                  registration=REGISTRATION_RULES[rule])
 
 
-def run_all(quick: bool, only: list[str] | None, random_seeds: int, oracle_depth: int) -> dict:
+def run_all(quick: bool, only: list[str] | None, random_seeds: int, oracle_depth: int,
+            rule: str = "lenient") -> dict:
     out: dict = {}
     for cname, cond in CONDITIONS.items():
         for oname, src in objects(quick).items():
             if only and oname not in only:
                 continue
-            loop, perc = params(cond)
+            loop, perc = params(cond, rule)
             for strategy in ("seed", "random", "oracle"):
                 t0 = time.perf_counter()
                 if strategy == "random":
@@ -163,7 +162,7 @@ def plot_distribution(results: dict, cname: str, path: Path) -> None:
     plt.close(fig)
 
 
-def pairs_section(img: Path) -> list[str]:
+def pairs_section(img: Path, rule: str = "lenient") -> list[str]:
     """Appendices A and B: every pair of views on the block and the stone, beside the report."""
     sys.path.insert(0, str(ROOT / "scripts"))
     from report_tables import read_table
@@ -171,7 +170,7 @@ def pairs_section(img: Path) -> list[str]:
     from services.planner.pairs import pair_tables, plot_pairs
 
     out = ["## Every pair of views (the report's Appendices A and B)", "",
-           f"`nbv pairs --object block --registration {REGISTRATION[0]} --plot "
+           f"`nbv pairs --object block --registration {rule} --plot "
            "docs/img/pairs_block.png`: row = first view (the "
            "model), column = second view registered onto it, views numbered as in Table A.1. "
            "Report conditions (17 cells, mu and threshold defaults), with the scanner's pose "
@@ -180,7 +179,7 @@ def pairs_section(img: Path) -> list[str]:
            "report) | pairs with a force-closure grasp | pairs with max Q >= 0.75 | report's "
            "Q >= 0.75 pairs we also reach |", "|---|---|---|---|---|---|"]
     for o in ("block", "stone"):
-        doc = pair_tables(make_scanner(o, CONDITIONS["icp"], 0), params(CONDITIONS["icp"])[1])
+        doc = pair_tables(make_scanner(o, CONDITIONS["icp"], 0), params(CONDITIONS["icp"], rule)[1])
         plot_pairs(doc, str(img / f"pairs_{o}.png"))
         t = {k: np.array([[np.nan if x is None else float(x) for x in r] for r in v])
              for k, v in doc["tables"].items()}
@@ -246,15 +245,16 @@ after a change.
 """
 
 
-def write_markdown(results: dict, path: Path, pairs: list[str] | None = None) -> None:
-    rule = ("the report's registration (`--registration lenient`, the default here: ICP "
+def write_markdown(results: dict, path: Path, pairs: list[str] | None = None,
+                   rule: str = "lenient") -> None:
+    used = ("the report's registration (`--registration lenient`, the default here: ICP "
             "with the overlap gate; the project's own default is the strict rule, "
-            "docs/registration.md)" if REGISTRATION[0] == "lenient"
+            "docs/registration.md)" if rule == "lenient"
             else "the strict registration (`--registration strict`)")
     lines = ["# Results: the report's experiments and ours", "",
              "Regenerate with `.venv/bin/python scripts/make_results.py` (about 15-30 min "
              f"on 2 cores; raw JSON in `runs/results/`). The report's experiments on this page "
-             f"use {rule}; the suites further down name their own.", ""]
+             f"use {used}; the suites further down name their own.", ""]
     lines += _report_side_by_side(results)
     lines += pairs or []
     for cname, per_obj in results.items():
@@ -337,19 +337,19 @@ def main() -> int:
                     help="the registration rule of every run: the report's (lenient, the "
                          "default here) or the project's default (strict)")
     a = ap.parse_args()
-    REGISTRATION[0] = a.registration
     raw = ROOT / "runs" / "results"
     raw.mkdir(parents=True, exist_ok=True)
     if a.from_json:
         results = json.loads(Path(a.from_json).read_text())
     else:
-        results = run_all(a.quick, a.objects, a.random_seeds, a.oracle_depth)
+        results = run_all(a.quick, a.objects, a.random_seeds, a.oracle_depth, a.registration)
         (raw / "results.json").write_text(json.dumps(results, indent=1))
     img = ROOT / "docs" / "img"
     img.mkdir(parents=True, exist_ok=True)
     for cname in results:
         plot_distribution(results, cname, img / f"views_{cname}.png")
-    write_markdown(results, ROOT / "docs" / "results.md", pairs_section(img))
+    write_markdown(results, ROOT / "docs" / "results.md", pairs_section(img, a.registration),
+                   a.registration)
     print("wrote docs/results.md")
     return 0
 

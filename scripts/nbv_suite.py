@@ -164,6 +164,7 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
     """One (object, condition, strategy) cell: a run from each initial view (``random``:
     ``random_seeds`` of them each), the scanner's noise and pose errors drawn from
     ``scanner_seed``; ``registration`` as :func:`params`."""
+    from common.params import registration_rule_name
     from services.commands.evaluate import evaluate, summarise
 
     loop, perc = params(cond, criterion, registration)
@@ -179,19 +180,11 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
                        oracle_budget=cond.get("oracle_budget", 1500), timings=True)
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
     doc["scanner_seeds"] = [scanner_seed]
-    doc["registration"] = registration_name(registration)
+    doc["registration"] = registration or registration_rule_name()
     flags = overrides()
     if flags:
         doc["overrides"] = flags
     return doc
-
-
-def registration_name(registration: str | None) -> str:
-    """The rule a suite entry records: the flag's, or the tree's default by name (``strict``,
-    ``lenient``, or ``custom`` when the defaults match neither)."""
-    from common.params import registration_rule_name
-
-    return registration if registration is not None else registration_rule_name()
 
 
 #: The rule of a suite entry written before entries recorded it (session 10): the default of
@@ -305,6 +298,8 @@ def set_registration(ap, items: list[str]) -> None:
 
 
 def main() -> int:
+    from common.params import registration_rule_name
+
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--json", required=True, metavar="FILE")
     ap.add_argument("--criterion", choices=tuple(SUITES), default="executable",
@@ -317,11 +312,12 @@ def main() -> int:
     ap.add_argument("--random-seeds", type=int, default=3)
     ap.add_argument("--scanner-seed", type=int, default=0,
                     help="seed of the scanner's noise and pose errors (the suite: 0)")
-    ap.add_argument("--registration", choices=("strict", "lenient"), default=None,
+    ap.add_argument("--registration", choices=("strict", "lenient"),
+                    default=registration_rule_name(),
                     help="the registration's acceptance (common.params.REGISTRATION_RULES: "
                          "strict, issue 12's; lenient, the rule before session 10, legacy "
-                         "normals); default: the parameter tree's (strict; "
-                         "NBV_DEFAULTS=session9: lenient)")
+                         "normals); default: the parameter tree's, %(default)s "
+                         "(NBV_DEFAULTS=session9: lenient)")
     ap.add_argument("--antipodal-set", nargs="*", default=[], metavar="NAME=VALUE",
                     help="experiments: run antipodal with these AntipodalParams fields "
                          "changed (numbers or fractions), e.g. registrable_share=1/30")

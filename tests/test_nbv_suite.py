@@ -124,8 +124,10 @@ def test_strict_registration_and_antipodal_overrides_reach_the_runs(suite, monke
     _, perc = suite.params(suite.SUITE["x35"], "executable")
     assert perc.registration == RegistrationParams()
     # an entry records its rule by name, the tree's default too
-    assert [suite.registration_name(r) for r in ("lenient", "strict", None)] == \
-        ["lenient", "strict", "strict"]
+    from common.params import registration_rule_name
+
+    assert [registration_rule_name(p) for p in (LENIENT_REGISTRATION, STRICT_REGISTRATION,
+                                                 None)] == ["lenient", "strict", "strict"]
     # --antipodal-set wraps AntipodalParams for this process: the strategy the loop builds
     # carries the override (a fraction is read exactly), the gripper-derived fields stay
     monkeypatch.setattr(strategies, "AntipodalParams", strategies.AntipodalParams)

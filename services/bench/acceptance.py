@@ -169,30 +169,29 @@ def _print(name: str, trials) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from common.params import REGISTRATION_RULES, registration_rule_name
+
     parser = argparse.ArgumentParser(prog="bench_acceptance",
                                      description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--builtin", action="store_true",
                         help="also every ordered view pair of the block and the stone")
     parser.add_argument("--json", metavar="PATH", help="write every trial as JSON")
-    parser.add_argument("--registration", choices=("strict", "lenient"), default=None,
+    parser.add_argument("--registration", choices=("strict", "lenient"),
+                        default=registration_rule_name(),
                         help="the acceptance rule (common.params.REGISTRATION_RULES): strict "
-                             "or lenient, the rule before session 10; default: the tree's "
-                             "(strict; NBV_DEFAULTS=session9: lenient)")
+                             "or lenient, the rule before session 10; default: the tree's, "
+                             "%(default)s (NBV_DEFAULTS=session9: lenient)")
     parser.add_argument("--prior-weight", type=float, default=None, metavar="W",
                         help="RegistrationParams.prior_weight on top of --registration "
                              "(ICP with the declared pose error as a prior; 0: off)")
     args = parser.parse_args(argv)
     import dataclasses
 
-    from common.params import REGISTRATION_RULES, RegistrationParams, registration_rule_name
-
-    params = (RegistrationParams() if args.registration is None
-              else REGISTRATION_RULES[args.registration])
+    params = REGISTRATION_RULES[args.registration]
     if args.prior_weight is not None:
         params = dataclasses.replace(params, prior_weight=args.prior_weight)
-    rule = registration_rule_name(params)
-    print(f"registration: {rule}, normals {params.normals_method}, prior_weight "
+    print(f"registration: {args.registration}, normals {params.normals_method}, prior_weight "
           f"{params.prior_weight:g}")
     trials = bunny_trials(range(args.seeds), params)
     _print("bunny, 45 pairs", trials)

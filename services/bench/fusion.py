@@ -302,6 +302,9 @@ def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bu
     from common.data import data_dir
     from common.params import NORMALS_METHODS, RegistrationParams
 
+    # the default normals (tensor since session 10), then the other methods beside them
+    default = RegistrationParams().normals_method
+    methods = [(default, ""), *((m, f" {m}") for m in NORMALS_METHODS if m != default)]
     rows = []
     for source in sources:
         for n in sizes:
@@ -311,10 +314,7 @@ def bench_step_vs_open3d(sizes=tuple(STEP_TARGETS_MS), sources=("synthetic", "bu
             case = make_case(n, source, thinning=thinning)
             base = time_open3d_baseline(case, repeats)
             target = STEP_TARGETS_MS.get(n)
-            # the default normals (tensor since session 10), then the legacy ones beside them
-            default = RegistrationParams().normals_method
-            others = [m for m in NORMALS_METHODS if m != default]
-            for method, suffix in ((default, ""), *((m, f" {m}") for m in others)):
+            for method, suffix in methods:
                 ours = time_registration_step(case, repeats, method)
                 rows.append({"case": case.name + suffix, "n_points": len(case.scan_points),
                              "normals_method": method,
