@@ -18,15 +18,16 @@ import math
 import os
 from dataclasses import dataclass, field, fields, replace
 
-#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session10`` (the current ones, also when the
-#: variable is unset or empty) and ``session9`` (those of sessions 1-9: the lenient
-#: registration with open3d's legacy normals, ``antipodal``'s front share 0.05;
-#: docs/architecture.md, "Defaults that changed").
-DEFAULTS_SETS = ("session10", "session9")
+#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session11`` (the current ones, also when the
+#: variable is unset or empty), ``session10`` (session 10's: ``antipodal``'s look-ahead weight
+#: 0.5) and ``session9`` (those of sessions 1-9: the lenient registration with open3d's legacy
+#: normals, ``antipodal``'s front share 0.05 and look-ahead weight 0.5; docs/architecture.md,
+#: "Defaults that changed").
+DEFAULTS_SETS = ("session11", "session10", "session9")
 
 
 def _defaults_set() -> str:
-    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session10"
+    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session11"
     if value not in DEFAULTS_SETS:
         raise ValueError(f"NBV_DEFAULTS: expected one of {DEFAULTS_SETS} (or unset), got "
                          f"{value!r}")

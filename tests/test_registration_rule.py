@@ -84,7 +84,8 @@ def _tree_under(value: str) -> subprocess.CompletedProcess:
             "from services.planner.strategies import AntipodalParams\n"
             "p = RegistrationParams()\n"
             "print(DEFAULTS, p == LENIENT_REGISTRATION, STRICT_REGISTRATION.normals_method, "
-            "STRICT_REGISTRATION.resolve_starts, AntipodalParams().front_share_scale)\n")
+            "STRICT_REGISTRATION.resolve_starts, AntipodalParams().front_share_scale, "
+            "AntipodalParams().lookahead_weight)\n")
     import os
 
     env = {**os.environ, "NBV_DEFAULTS": value}
@@ -97,14 +98,22 @@ def test_nbv_defaults_session9_restores_the_defaults_of_sessions_1_to_9():
     # environment of their commands (docs/architecture.md, "Defaults that changed")
     old = _tree_under("session9")
     assert old.returncode == 0, old.stderr
-    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05"]
+    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05", "0.5"]
     now = _tree_under("")
     assert now.returncode == 0, now.stderr
-    assert now.stdout.split() == ["session10", "False", "tensor", "3", "0.2"]
+    assert now.stdout.split() == ["session11", "False", "tensor", "3", "0.2", "0.25"]
     bad = _tree_under("session8")
     assert bad.returncode != 0
-    assert "NBV_DEFAULTS: expected one of ('session10', 'session9') (or unset), got " \
-           "'session8'" in bad.stderr
+    assert "NBV_DEFAULTS: expected one of ('session11', 'session10', 'session9') (or unset), " \
+           "got 'session8'" in bad.stderr
+
+
+def test_nbv_defaults_session10_restores_session_10s_planner():
+    # session 11 changed antipodal's look-ahead weight only (0.5 -> 0.25); the figures
+    # measured in session 10 reproduce with NBV_DEFAULTS=session10
+    ten = _tree_under("session10")
+    assert ten.returncode == 0, ten.stderr
+    assert ten.stdout.split() == ["session10", "False", "tensor", "3", "0.2", "0.5"]
 
 
 def test_the_fusion_service_reports_its_rule_by_name():

@@ -279,7 +279,11 @@ class AntipodalParams:
         Chance that one fully observed predicted pair (weight 1) yields the grasp; the
         chances combine as a noisy-or, ``P = 1 - prod(1 - rate * w * coverage gain)``.
     lookahead_weight : float
-        ``score = (1 - l) P(one view) + l max_v2 P(this view, then v2)``.
+        ``score = (1 - l) P(one view) + l max_v2 P(this view, then v2)``. 0.25: set for the
+        strict registration (the default since session 10) on the block, the stone and the
+        foam brick over scanner seeds 0-8 (session 11, docs/results_suite_notes.md); the
+        two-view term is what draws the stone's decisions to horizon views that the strict
+        rule turns down (session 9's study). 0.5 before (``NBV_DEFAULTS=session10``).
     ig_weight : float
         Share of the normalised information gain added to the score.
     executable_ig_weight : float
@@ -333,7 +337,7 @@ class AntipodalParams:
     normal_sigma_vox: float = 1.0
     pair_rate: float = 0.02
     shortlist: int = 24
-    lookahead_weight: float = 0.5
+    lookahead_weight: float = 0.5 if DEFAULTS in ("session9", "session10") else 0.25
     ig_weight: float = 0.1
     executable_ig_weight: float = 0.3
     overlap_weight: float = 0.0
