@@ -164,7 +164,7 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
     """One (object, condition, strategy) cell: a run from each initial view (``random``:
     ``random_seeds`` of them each), the scanner's noise and pose errors drawn from
     ``scanner_seed``; ``registration`` as :func:`params`."""
-    from common.params import registration_rule_name
+    from common.params import DEFAULTS, registration_rule_name
     from services.commands.evaluate import evaluate, summarise
 
     loop, perc = params(cond, criterion, registration)
@@ -181,6 +181,7 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
     doc["elapsed_s"] = round(time.perf_counter() - t0, 2)
     doc["scanner_seeds"] = [scanner_seed]
     doc["registration"] = registration or registration_rule_name()
+    doc["defaults"] = DEFAULTS
     flags = overrides()
     if flags:
         doc["overrides"] = flags
@@ -190,6 +191,9 @@ def run_one(src: str, oname: str, cond: dict, strategy: str, random_seeds: int,
 #: The rule of a suite entry written before entries recorded it (session 10): the default of
 #: its time (``lenient``) unless it was run with ``--registration strict``.
 UNRECORDED_RULE = "unrecorded (before session 10)"
+#: The defaults set (``NBV_DEFAULTS``) of an entry written before entries recorded it
+#: (session 11); ``antipodal``'s look-ahead weight, for one, differs between the sets.
+UNRECORDED_DEFAULTS = "unrecorded (before session 11)"
 
 
 def pool(files: list[str]) -> dict:
@@ -216,6 +220,11 @@ def pool(files: list[str]) -> dict:
                 if len(rules) > 1:
                     raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected the same "
                                      f"registration rule in every file, got {sorted(rules)}")
+                sets = {e.get("defaults", UNRECORDED_DEFAULTS) for e in entries}
+                if len(sets) > 1:
+                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected runs of "
+                                     f"the same defaults (NBV_DEFAULTS) in every file, got "
+                                     f"{sorted(sets)}")
                 seeds = [s for e in entries for s in e.get("scanner_seeds", [0])]
                 if len(set(seeds)) != len(seeds):
                     raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected each "
@@ -224,7 +233,7 @@ def pool(files: list[str]) -> dict:
                 out.setdefault(cname, {}).setdefault(oname, {})[strategy] = {
                     "object": oname, "strategy": strategy, "runs": runs,
                     "summary": summarise(runs, MAX_VIEWS), "scanner_seeds": seeds,
-                    "registration": rules.pop(),
+                    "registration": rules.pop(), "defaults": sets.pop(),
                     **({"overrides": entries[0]["overrides"]} if "overrides" in entries[0]
                        else {})}
     return out

@@ -211,3 +211,35 @@ def test_pool_refuses_runs_of_different_registration_rules(suite, tmp_path):
         with pytest.raises(ValueError, match="same registration rule"):
             suite.pool([str(files[0]), str(other)])
     assert suite.pool([str(files[0])])["x35"]["block"]["antipodal"]["registration"] == "strict"
+
+
+def test_a_suite_entry_records_its_rule_and_defaults(suite):
+    # a real cell (the block at x35 with the seed vote: 8 short runs), so that --pool can
+    # refuse entries of other defaults
+    from common.params import DEFAULTS, registration_rule_name
+
+    doc = suite.run_one("block", "block", suite.SUITE["x35"], "seed", 1, "executable")
+    assert len(doc["runs"]) == 8 and doc["scanner_seeds"] == [0]
+    assert doc["registration"] == registration_rule_name()
+    assert doc["defaults"] == DEFAULTS
+
+
+def test_pool_refuses_runs_of_different_defaults(suite, tmp_path):
+    # antipodal's look-ahead weight differs between NBV_DEFAULTS=session10 and session 11's
+    # defaults: their runs are not one experiment
+    a = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [0],
+                                         "defaults": "session11"}}}}
+    b = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [1],
+                                         "defaults": "session10"}}}}
+    c = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [2]}}}}
+    d = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [3],
+                                         "defaults": "session11"}}}}
+    files = []
+    for name, doc in (("a", a), ("b", b), ("c", c), ("d", d)):
+        files.append(tmp_path / f"{name}.json")
+        files[-1].write_text(json.dumps(doc))
+    for other in files[1:3]:  # other defaults, or none recorded (a file before session 11)
+        with pytest.raises(ValueError, match="same defaults"):
+            suite.pool([str(files[0]), str(other)])
+    pooled = suite.pool([str(files[0]), str(files[3])])["x35"]["block"]["antipodal"]
+    assert pooled["defaults"] == "session11" and pooled["scanner_seeds"] == [0, 3]
