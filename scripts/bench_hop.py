@@ -92,10 +92,13 @@ def main(argv: list[str] | None = None) -> int:
                       f"p90 {np.percentile(ms, 90):.3f} ms ({args.repeats} runs)")
             pub.put(b"stop")
     finally:
-        if echo.poll() is None:
-            echo.wait(timeout=5)
-        router.stdin.close()
-        router.wait(timeout=5)
+        router.stdin.close()  # the router exits when its stdin closes
+        for p in (echo, router):  # the echo exits on "stop"; a failed run kills it
+            try:
+                p.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
     return 0
 
 
