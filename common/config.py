@@ -45,7 +45,7 @@ class SupervisorSpec:
     restart of it within the last ``restart_window_s`` (at most ``restart_delay_max_s``); one
     that would need more than ``restart_max`` restarts in that window stops everything."""
 
-    grace_s: float = 1.0
+    grace_s: float = 1.5
     ready_timeout_s: float = 15.0
     entry_module: str = "services.cli"
     restart: str = "on-failure"

@@ -519,7 +519,7 @@ class _KeyedSubscription:
 
     def _next(self):
         with self._cv:
-            if self._family and not self._queue:
+            if self._family and not self._queue and not self._closed:
                 self._catch_up(False)
             while not self._queue:
                 if self._closed:
@@ -584,10 +584,21 @@ class _KeyedSubscription:
                 log.error("could not publish an ErrorReport: %s", exc)
 
     def close(self, timeout_s: float = 2.0) -> None:
-        """Stop the intake, draw what was already received (up to ``timeout_s``), stop."""
+        """Stop the intake, draw what was already received (up to ``timeout_s``), stop.
+
+        An idle drawing is lifted first (as when it falls behind) and stays lifted: a
+        stopping service has the supervisor's grace period (``supervisor.grace_s``, 1 s), not
+        whatever time the cores leave idle, and the Rerun threads the drawing started must
+        still flush the recordings after it (:meth:`RecorderState.close_all`). Measured on a
+        slow 2-core host with the whole graph stopping at once: the recorder's closers then
+        take 0.005-0.15 s after SIGTERM; what outlasted the supervisor's former 1 s grace
+        was the rest of its exit (Rerun's at-exit flush), hence ``grace_s`` 1.5 s.
+        """
         self._sub.undeclare()
         with self._cv:
             self._closed = True
+            if self.priority == "idle":
+                self._catch_up(True)
             self._cv.notify_all()
         self._thread.join(timeout_s)
 
