@@ -222,3 +222,32 @@ def test_going_back_to_idle_leaves_other_threads_alone_at_nice_0():
             assert os.sched_getscheduler(other.native_id) == os.SCHED_OTHER
         finally:
             sub.close()
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_IDLE"), reason="SCHED_IDLE is Linux only")
+def test_close_lifts_an_idle_drawing_for_good():
+    # a stopping recorder has the supervisor's grace period, not the cores' idle time: its
+    # drawing (and the Rerun threads it started) leave SCHED_IDLE at close and stay out
+    with router_with_clients(2) as (_, (pub, rec)):
+        entered = threading.Event()
+
+        class Held(_Slow):
+            def __call__(self, key, msg):
+                entered.set()
+                super().__call__(key, msg)
+
+        handler = Held(0.0)
+        sub = _KeyedSubscription(_ctx(rec), KEY, handler, idle=True, nice=5, behind_s=60.0)
+        worker = sub._thread.native_id
+        assert os.sched_getscheduler(worker) == os.SCHED_IDLE and sub.priority == "idle"
+        time.sleep(0.3)
+        publish(pub, "nbvtest/intake/0", _report(0))
+        assert entered.wait(10.0), "the drawing never took the sample"
+        closer = threading.Thread(target=sub.close, kwargs={"timeout_s": 5.0})
+        closer.start()
+        wait_until(lambda: sub.priority.startswith("nice"), 5.0, what="the drawing lifted")
+        assert os.sched_getscheduler(worker) == os.SCHED_OTHER
+        handler.release.set()
+        closer.join(10.0)
+        assert not closer.is_alive() and handler.seen == ["message 0"]
+        assert sub.priority.startswith("nice") and not sub._thread.is_alive()
