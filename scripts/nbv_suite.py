@@ -211,20 +211,9 @@ def pool(files: list[str]) -> dict:
                 entries = [d.get(cname, {}).get(oname, {}).get(strategy) for d in docs]
                 if any(e is None for e in entries):
                     continue
-                if len({json.dumps(e.get("overrides", {}), sort_keys=True)
-                        for e in entries}) > 1:
-                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected the same "
-                                     f"experiment flags in every file, got "
-                                     f"{[e.get('overrides', {}) for e in entries]}")
-                rules = {e.get("registration", UNRECORDED_RULE) for e in entries}
-                if len(rules) > 1:
-                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected the same "
-                                     f"registration rule in every file, got {sorted(rules)}")
-                sets = {e.get("defaults", UNRECORDED_DEFAULTS) for e in entries}
-                if len(sets) > 1:
-                    raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected runs of "
-                                     f"the same defaults (NBV_DEFAULTS) in every file, got "
-                                     f"{sorted(sets)}")
+                # what makes runs one experiment: recorded in every entry, or its default
+                same = {what: _one_value(entries, f"{cname}/{oname}/{strategy}", what, get)
+                        for what, get in _SAME_IN_EVERY_FILE.items()}
                 seeds = [s for e in entries for s in e.get("scanner_seeds", [0])]
                 if len(set(seeds)) != len(seeds):
                     raise ValueError(f"--pool: {cname}/{oname}/{strategy}: expected each "
@@ -233,10 +222,28 @@ def pool(files: list[str]) -> dict:
                 out.setdefault(cname, {}).setdefault(oname, {})[strategy] = {
                     "object": oname, "strategy": strategy, "runs": runs,
                     "summary": summarise(runs, MAX_VIEWS), "scanner_seeds": seeds,
-                    "registration": rules.pop(), "defaults": sets.pop(),
+                    "registration": same["registration rule"],
+                    "defaults": same["defaults (NBV_DEFAULTS)"],
                     **({"overrides": entries[0]["overrides"]} if "overrides" in entries[0]
                        else {})}
     return out
+
+
+#: What :func:`pool` requires to be the same in every file, and how an entry gives it.
+_SAME_IN_EVERY_FILE = {
+    "experiment flags": lambda e: json.dumps(e.get("overrides", {}), sort_keys=True),
+    "registration rule": lambda e: e.get("registration", UNRECORDED_RULE),
+    "defaults (NBV_DEFAULTS)": lambda e: e.get("defaults", UNRECORDED_DEFAULTS),
+}
+
+
+def _one_value(entries: list, cell: str, what: str, get):
+    """The value ``get`` gives every entry; ``ValueError`` naming the values if they differ."""
+    values = sorted({get(e) for e in entries})
+    if len(values) > 1:
+        raise ValueError(f"--pool: {cell}: expected the same {what} in every file, got "
+                         f"{values}")
+    return values[0]
 
 
 def line(cname, oname, strategy, s) -> str:

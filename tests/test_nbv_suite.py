@@ -180,6 +180,15 @@ def test_a_bad_text_field_names_what_was_expected(suite, capsys):
     assert "normals_method" in err and "legacy" in err and "'fast'" in err
 
 
+def _suite_files(tmp_path, *docs) -> list:
+    """Each suite document written to its own file; their paths."""
+    files = []
+    for i, doc in enumerate(docs):
+        files.append(tmp_path / f"suite{i}.json")
+        files[-1].write_text(json.dumps(doc))
+    return files
+
+
 def test_pool_refuses_runs_made_with_other_experiment_flags(suite, tmp_path):
     flagged = {"registration": {"prior_weight": 0.01}}
     a = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [0]}}}}
@@ -187,10 +196,7 @@ def test_pool_refuses_runs_made_with_other_experiment_flags(suite, tmp_path):
                                          "overrides": flagged}}}}
     c = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [2],
                                          "overrides": flagged}}}}
-    files = []
-    for name, doc in (("a", a), ("b", b), ("c", c)):
-        files.append(tmp_path / f"{name}.json")
-        files[-1].write_text(json.dumps(doc))
+    files = _suite_files(tmp_path, a, b, c)
     with pytest.raises(ValueError, match="same experiment flags"):
         suite.pool([str(files[0]), str(files[1])])
     pooled = suite.pool([str(files[1]), str(files[2])])
@@ -203,10 +209,7 @@ def test_pool_refuses_runs_of_different_registration_rules(suite, tmp_path):
     b = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [1],
                                          "registration": "lenient"}}}}
     c = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [2]}}}}
-    files = []
-    for name, doc in (("a", a), ("b", b), ("c", c)):
-        files.append(tmp_path / f"{name}.json")
-        files[-1].write_text(json.dumps(doc))
+    files = _suite_files(tmp_path, a, b, c)
     for other in files[1:]:  # another rule, or none recorded (a file before session 10)
         with pytest.raises(ValueError, match="same registration rule"):
             suite.pool([str(files[0]), str(other)])
@@ -234,10 +237,7 @@ def test_pool_refuses_runs_of_different_defaults(suite, tmp_path):
     c = {"x35": {"block": {"antipodal": {"runs": [_run(3)], "scanner_seeds": [2]}}}}
     d = {"x35": {"block": {"antipodal": {"runs": [_run(2)], "scanner_seeds": [3],
                                          "defaults": "session11"}}}}
-    files = []
-    for name, doc in (("a", a), ("b", b), ("c", c), ("d", d)):
-        files.append(tmp_path / f"{name}.json")
-        files[-1].write_text(json.dumps(doc))
+    files = _suite_files(tmp_path, a, b, c, d)
     for other in files[1:3]:  # other defaults, or none recorded (a file before session 11)
         with pytest.raises(ValueError, match="same defaults"):
             suite.pool([str(files[0]), str(other)])
