@@ -251,3 +251,4 @@ def test_close_lifts_an_idle_drawing_for_good():
         closer.join(10.0)
         assert not closer.is_alive() and handler.seen == ["message 0"]
         assert sub.priority.startswith("nice") and not sub._thread.is_alive()
+        assert sub.catch_ups == 0  # stopping is not falling behind

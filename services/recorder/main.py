@@ -482,8 +482,10 @@ class _KeyedSubscription:
             os.nice(self.nice)  # per thread on Linux: this thread and those it starts
             self.priority = f"nice {self.nice}"
 
-    def _catch_up(self, behind: bool) -> None:
-        """Move the drawing's threads out of ``SCHED_IDLE`` (``behind``) or back into it."""
+    def _catch_up(self, behind: bool, stopping: bool = False) -> None:
+        """Move the drawing's threads out of ``SCHED_IDLE`` (``behind``) or back into it;
+        ``stopping``: out of it for good, because the service stops (not counted as falling
+        behind)."""
         if behind:
             family = set()
             for tid in _own_threads():
@@ -494,7 +496,13 @@ class _KeyedSubscription:
                         family.add(tid)
                 except OSError:  # a thread that ended meanwhile, or a refusal
                     continue
-            self._family, self.priority = family, f"nice {self.catch_up_nice} (catching up)"
+            self._family = family
+            if stopping:
+                self.priority = f"nice {self.catch_up_nice} (stopping)"
+                log.info("recorder: stopping; drawing the %d samples left at nice %d",
+                         len(self._queue), self.catch_up_nice)
+                return
+            self.priority = f"nice {self.catch_up_nice} (catching up)"
             self.catch_ups += 1
             log.info("recorder: %d samples (%d bytes) waiting to be drawn; drawing at nice %d "
                      "until the queue is empty", len(self._queue), self._queued_bytes,
@@ -591,14 +599,15 @@ class _KeyedSubscription:
         whatever time the cores leave idle, and the Rerun threads the drawing started must
         still flush the recordings after it (:meth:`RecorderState.close_all`). Measured on a
         slow 2-core host with the whole graph stopping at once: the recorder's closers then
-        take 0.005-0.15 s after SIGTERM; what outlasted the supervisor's former 1 s grace
-        was the rest of its exit (Rerun's at-exit flush), hence ``grace_s`` 1.5 s.
+        take 0.005-0.15 s and its own at-exit hook runs 0.16-0.34 s after SIGTERM; what
+        outlasted the supervisor's former 1 s grace came after that (the interpreter's exit,
+        where Rerun's at-exit flush runs; not timed apart), hence ``grace_s`` 1.5 s.
         """
         self._sub.undeclare()
         with self._cv:
             self._closed = True
             if self.priority == "idle":
-                self._catch_up(True)
+                self._catch_up(True, stopping=True)
             self._cv.notify_all()
         self._thread.join(timeout_s)
 
