@@ -10,6 +10,18 @@ the executable criterion met or not. Usage (from the repository root)::
         [--objects block stone ...]
     .venv/bin/python scripts/second_view_study.py --summary F.json [F2.json ...]
 
+    .venv/bin/python scripts/second_view_study.py --replay F.json [F2.json ...] \\
+        [--antipodal-set NAME=VALUE ...]
+
+The replay runs ``antipodal`` again (as this process builds it: ``--antipodal-set`` as in
+``nbv_suite.py``) on each recorded first view and looks its choice up in the rows. A scan
+that does not register leaves the model as it was, so the rows also answer the choices that
+follow a refusal: it follows them to the first second view that registers (session 12). It
+prints per object how often the first choice registers and completes the grasp, the refusals
+before a registered second view, how often that view completes, and how often some candidate
+does (the two-view oracle). Seconds to a minute per variant where a suite takes half an
+hour; the second view only, so what it favours must still be measured with ``nbv_suite.py``.
+
 The summary prints, for the tuning objects (block, stone, foam brick) and the held-out ones
 apart: the share of candidates that register and that complete the grasp by elevation, how
 well each term ranks the candidates (ROC AUC for "registers" and "completes"), and how often
@@ -210,6 +222,86 @@ def summary(rows: list[dict], gate: tuple[str, float] | None = None,
                       f"{len(per[(o, 'chosen')])}, {how} {sum(per[(o, kind)])}")
 
 
+#: The replay follows at most this many refusals from one first view.
+MAX_REFUSALS = 6
+
+
+def replay(rows: list[dict]) -> dict:
+    """``antipodal``'s second-view decisions replayed on the first views of ``rows`` (the
+    module docstring): per object, counts of ``first_views``, ``chosen_registers``,
+    ``chosen_completes``, ``refusals``, ``completes_at_registered`` (the first second view
+    that registered completes the grasp), ``some_view_completes``, and
+    ``best_registered_completes``: the recorded best-scored candidate among those that
+    registered completes it (what a perfect prediction of registration would take, scored
+    as the study recorded)."""
+    from common import messages as m
+    from services.perception.pipeline import perceive_messages
+    from services.planner.planner import Planner, ScanOutcome, make_strategy
+
+    groups = collections.defaultdict(dict)
+    for r in rows:
+        groups[(r["condition"], r["object"], r.get("scanner_seed", 0), r["initial"])][
+            r["cand"]] = r
+    available = nbv_suite.objects()
+    per: dict = {}
+    for (cname, o, seed, initial), by_id in sorted(groups.items()):
+        cond = nbv_suite.SUITE[cname]
+        loop, perc = nbv_suite.params(cond, nbv_suite.criterion_of(cname))
+        scanner = nbv_suite.make_scanner(available[o], cond, seed)
+        sphere = scanner.view_sphere
+        r0 = sphere.index_of(int(initial))
+        step, patches, grasps = perceive_messages(
+            None, scanner.capture(int(initial), run_id="study"), perc, "study")
+        planner = Planner(sphere, make_strategy("antipodal", loop), loop, run_id="study")
+        row = planner.step(ScanOutcome(r0, step.report, patches, grasps,
+                                       cloud=step.state)).decision.next_row
+        c = per.setdefault(o, dict.fromkeys(("first_views", "chosen_registers",
+                                             "chosen_completes", "refusals",
+                                             "completes_at_registered",
+                                             "some_view_completes",
+                                             "best_registered_completes"), 0))
+        c["first_views"] += 1
+        c["some_view_completes"] += any(x["success"] for x in by_id.values())
+        registered = [x for x in by_id.values() if x["accepted"]]
+        if registered:
+            c["best_registered_completes"] += max(registered, key=lambda x: x["score"])[
+                "success"]
+        label = None if row is None else by_id[int(sphere.ids[row])]
+        if label is not None:
+            c["chosen_registers"] += label["accepted"]
+            c["chosen_completes"] += label["success"]
+        refused = 0
+        while label is not None and not label["accepted"] and refused < MAX_REFUSALS:
+            refused += 1
+            report = m.RegistrationReport(
+                view_id=label["cand"], accepted=False, rule=label["rule"],
+                reason=f"{label['rule']} (recorded by second_view_study)", n_points=0,
+                correspondences=0, mean_error_mm=None, fitness=0.0,
+                T_world_sensor=np.eye(4))
+            row = planner.step(ScanOutcome(row, report, None, None)).decision.next_row
+            label = None if row is None else by_id[int(sphere.ids[row])]
+        c["refusals"] += refused
+        if label is not None and label["accepted"]:
+            c["completes_at_registered"] += label["success"]
+    return per
+
+
+def replay_table(per: dict) -> str:
+    lines = ["| object | first views | first choice registers | first choice completes | "
+             "refusals before a registered view | that view completes | some view completes | "
+             "the best-scored registered view completes |",
+             "|---|---|---|---|---|---|---|---|"]
+    for o, c in sorted(per.items()):
+        n = max(c["first_views"], 1)
+        lines.append(f"| {o}{'' if o in nbv_suite.TUNING else ' (held out)'} | "
+                     f"{c['first_views']} | {c['chosen_registers'] / n:.2f} | "
+                     f"{c['chosen_completes'] / n:.2f} | {c['refusals'] / n:.2f} | "
+                     f"{c['completes_at_registered'] / n:.2f} | "
+                     f"{c['some_view_completes'] / n:.2f} | "
+                     f"{c['best_registered_completes'] / n:.2f} |")
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -222,6 +314,11 @@ def main() -> int:
     ap.add_argument("--json", metavar="FILE", help="write the per-candidate rows here")
     ap.add_argument("--summary", nargs="*", metavar="FILE",
                     help="only summarise these files (rows of earlier runs)")
+    ap.add_argument("--replay", nargs="+", metavar="FILE",
+                    help="replay antipodal's second-view decisions on these files' first "
+                         "views (see replay())")
+    ap.add_argument("--antipodal-set", nargs="+", default=[], metavar="NAME=VALUE",
+                    help="with --replay: AntipodalParams fields, as nbv_suite.py's")
     ap.add_argument("--gate", metavar="TERM=TAU",
                     help="also re-score with a gate, e.g. reg_share=0.014 (see summary())")
     ap.add_argument("--scale", metavar="TERM=TAU",
@@ -241,6 +338,21 @@ def main() -> int:
                 ap.error(f"--{flag}: expected TERM=TAU with TERM one of {TERMS} and TAU > 0, "
                          f"got {text!r}")
             specs[flag] = (term, value)
+    if a.antipodal_set and not a.replay:
+        ap.error("--antipodal-set: expected with --replay, got it without")
+    if a.replay:
+        if a.antipodal_set:
+            nbv_suite.set_antipodal(ap, a.antipodal_set)
+            print(f"antipodal with {nbv_suite.ANTIPODAL_SET}")
+        rows = []
+        for f in a.replay:
+            try:
+                rows += json.loads(Path(f).read_text())
+            except (OSError, ValueError) as err:
+                ap.error(f"--replay: expected a JSON file of rows written by --json, got "
+                         f"{f!r} ({type(err).__name__}: {err})")
+        print(replay_table(replay(rows)))
+        return 0
     if a.summary:
         summary([r for f in a.summary for r in json.loads(Path(f).read_text())],
                 specs.get("gate"), specs.get("scale"))

@@ -1,5 +1,5 @@
-"""scripts/second_view_study.py: its summary's arithmetic on hand-made rows (no run is made)
-and its registrability terms on a real occupancy grid."""
+"""scripts/second_view_study.py: its summary's arithmetic on hand-made rows (no run is made),
+its registrability terms on a real occupancy grid, and its rows and replay against the loop."""
 
 from __future__ import annotations
 
@@ -112,13 +112,59 @@ def test_registrability_sees_the_model_from_above_not_from_below(study):
     assert reg["reg_front"][0] > reg["reg_front"][1]
 
 
-def test_a_study_row_is_what_taking_that_view_gives(study):
-    # the block from azimuth 0 (view 1): every other cell is tried once; the one the strategy
-    # chose is marked, and a candidate completes the grasp only if it registered
-    rows = study.study("x35", ["block"], initial="0")
+@pytest.fixture(scope="module")
+def block_rows(study):
+    """The block from azimuth 0 (view 1) at ``x35``: every other cell as the second view."""
+    return study.study("x35", ["block"], initial="0")
+
+
+def test_a_study_row_is_what_taking_that_view_gives(block_rows):
+    # every other cell is tried once; the one the strategy chose is marked, and a candidate
+    # completes the grasp only if it registered
+    rows = block_rows
     assert len(rows) == 16 and {r["initial"] for r in rows} == {1}
     assert sorted(r["cand"] for r in rows) == list(range(2, 18))
     assert sum(r["chosen"] for r in rows) == 1
     assert all(r["accepted"] for r in rows if r["success"])
     assert any(r["success"] for r in rows)  # the oracle needs 2 views here
     assert all(0.0 <= r["reg_share"] <= 1.0 and 0.0 <= r["one"] <= 1.0 for r in rows)
+
+
+def test_the_replay_chooses_what_the_loop_chooses(study, block_rows):
+    # the replay's first choice is the study's recorded one and the in-process loop's second
+    # view (the same planner core), and its counts are that row's labels
+    from services.planner.loop import run_search
+    from services.planner.planner import make_strategy
+
+    cond = study.nbv_suite.SUITE["x35"]
+    loop, perc = study.nbv_suite.params(cond, "executable")
+    scanner = study.nbv_suite.make_scanner("block", cond, 0)
+    trace = run_search(scanner, scanner.view_sphere.index_of(1),
+                       make_strategy("antipodal", loop), loop, perc)
+    chosen = next(r for r in block_rows if r["chosen"])
+    assert trace.result.views[1]["id"] == chosen["cand"]
+    per = study.replay(block_rows)
+    assert set(per) == {"block"}
+    c = per["block"]
+    assert (c["first_views"], c["chosen_registers"], c["chosen_completes"]) == (
+        1, int(chosen["accepted"]), int(chosen["success"]))
+    assert c["some_view_completes"] == 1
+    best = max((r for r in block_rows if r["accepted"]), key=lambda r: r["score"])
+    assert c["best_registered_completes"] == int(best["success"])
+    assert c["refusals"] == 0 and c["completes_at_registered"] == int(chosen["success"])
+
+
+def test_the_replay_follows_a_refusal_to_the_next_choice(study, block_rows):
+    # recorded as refused, the chosen view costs one refusal; the planner then takes another
+    # view, whose own labels decide the rest
+    first = next(r for r in block_rows if r["chosen"])
+    rows = [dict(r, accepted=False, rule="kinematic-bound", success=False)
+            if r["cand"] == first["cand"] else r for r in block_rows]
+    c = study.replay(rows)["block"]
+    assert (c["chosen_registers"], c["chosen_completes"], c["refusals"]) == (0, 0, 1)
+    assert c["completes_at_registered"] in (0, 1)
+    # every other view refused too: the replay stops after MAX_REFUSALS, nothing completes
+    rows = [dict(r, accepted=False, rule="distinct", success=False) for r in block_rows]
+    c = study.replay(rows)["block"]
+    assert c["refusals"] == study.MAX_REFUSALS and c["completes_at_registered"] == 0
+    assert study.replay_table({"block": c}).splitlines()[2].startswith("| block | 1 | 0.00 |")
