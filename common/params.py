@@ -18,16 +18,16 @@ import math
 import os
 from dataclasses import dataclass, field, fields, replace
 
-#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session11`` (the current ones, also when the
-#: variable is unset or empty), ``session10`` (session 10's: ``antipodal``'s look-ahead weight
-#: 0.5) and ``session9`` (those of sessions 1-9: the lenient registration with open3d's legacy
-#: normals, ``antipodal``'s front share 0.05 and look-ahead weight 0.5; docs/architecture.md,
-#: "Defaults that changed").
-DEFAULTS_SETS = ("session11", "session10", "session9")
+#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session12`` (the current ones, also when the
+#: variable is unset or empty), ``session11`` (session 11's: no pose prior in registration),
+#: ``session10`` (also ``antipodal``'s look-ahead weight 0.5) and ``session9`` (those of
+#: sessions 1-9: the lenient registration with open3d's legacy normals, ``antipodal``'s front
+#: share 0.05 and look-ahead weight 0.5; docs/architecture.md, "Defaults that changed").
+DEFAULTS_SETS = ("session12", "session11", "session10", "session9")
 
 
 def _defaults_set() -> str:
-    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session11"
+    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session12"
     if value not in DEFAULTS_SETS:
         raise ValueError(f"NBV_DEFAULTS: expected one of {DEFAULTS_SETS} (or unset), got "
                          f"{value!r}")
@@ -323,7 +323,18 @@ class RegistrationParams:
         scan's ``pose_sigma_m`` / ``pose_sigma_rad``), counted as this share of a pair's
         information at one tolerance per sigma (services.fusion.degeneracy.constrained_icp):
         a weakly constrained direction stays near the nominal pose instead of sliding. 0
-        (the default) turns it off (open3d's ICP where all six directions are kept).
+        turns it off. 0.001, on the solves of ``prior_min_frozen`` (the default since
+        session 12; ``NBV_DEFAULTS=session11`` and earlier: 0): measured
+        (docs/results_suite_notes.md, "Session 12") on the tuning objects over nine scanner
+        seeds and held out over five, and on the bunny's 225 registrations (strict rule:
+        180 right / 0 wrong accepted against 176 / 0 without; ``python -m
+        services.bench.acceptance``).
+    prior_min_frozen : int
+        The prior applies to solves that keep at least this many of the six directions at
+        the nominal pose (the degeneracy-aware solver's; 1, the default: every degenerate
+        solve, where a weak direction can slide); a solve in all six directions stays
+        open3d's ICP, without a prior. 0: every solve, in the Gauss-Newton solver (the
+        opt-in prior of sessions 8-11).
     """
 
     tolerance_factor: float = 1.0
@@ -351,7 +362,8 @@ class RegistrationParams:
     resolve_seed: int = 0
     multiview_min_views: int = 0
     multiview_robust_k: float = 1.0
-    prior_weight: float = 0.0
+    prior_weight: float = 0.0 if DEFAULTS in ("session9", "session10", "session11") else 1e-3
+    prior_min_frozen: int = 1
 
     def __post_init__(self):
         if self.normals_method not in NORMALS_METHODS:
@@ -383,6 +395,12 @@ class RegistrationParams:
                 and math.isfinite(self.prior_weight) and self.prior_weight >= 0):
             raise ValueError(f"RegistrationParams.prior_weight: expected a finite number >= 0 "
                              f"(0: no prior), got {self.prior_weight!r}")
+        if not (isinstance(self.prior_min_frozen, int)
+                and not isinstance(self.prior_min_frozen, bool)
+                and 0 <= self.prior_min_frozen <= 6):
+            raise ValueError(f"RegistrationParams.prior_min_frozen: expected an integer "
+                             f"0-6 (directions kept at the nominal pose), got "
+                             f"{self.prior_min_frozen!r}")
         w = self.min_weakest_information
         if not (isinstance(w, (int, float)) and not isinstance(w, bool) and math.isfinite(w)
                 and w >= 0):
@@ -430,6 +448,8 @@ class RegistrationParams:
 #: 225 registrations it accepts 0 wrong ones where :data:`LENIENT_REGISTRATION` accepts 18
 #: (``python -m services.bench.acceptance``). It costs views where early scans register
 #: weakly (the stone): the planner's ``AntipodalParams.front_share_scale`` (0.2) is set for it.
+#: Since session 12 its degenerate solves carry the declared pose error as a prior
+#: (``prior_weight`` 0.001), which keeps more of the stone's slides near the nominal pose.
 #: (With ``NBV_DEFAULTS=session9``: this acceptance with the legacy normals, session 9's opt-in
 #: strict rule.)
 STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitness=0.2,
@@ -443,7 +463,7 @@ STRICT_REGISTRATION = RegistrationParams(resolve_starts=3, min_degenerate_fitnes
 #: ``--antipodal-set front_share_scale=0.05`` for the planner of those figures).
 LENIENT_REGISTRATION = RegistrationParams(normals_method="legacy", resolve_starts=0,
                                           min_degenerate_fitness=0.0,
-                                          min_weakest_information=0.0)
+                                          min_weakest_information=0.0, prior_weight=0.0)
 
 #: ``--registration`` choices: the rule's name and its parameters.
 REGISTRATION_RULES = {"strict": STRICT_REGISTRATION, "lenient": LENIENT_REGISTRATION}

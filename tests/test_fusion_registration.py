@@ -276,7 +276,8 @@ def test_schedule_and_tolerance():
 @pytest.mark.parametrize("bad", [dict(method="icp"), dict(max_sigma=0.0), dict(n_stages=0),
                                  dict(tolerance_m=-1.0), dict(min_constrained=7),
                                  dict(min_eigen_ratio=float("nan")), dict(prior_weight=-0.01),
-                                 dict(prior_weight=float("inf"))])
+                                 dict(prior_weight=float("inf")), dict(prior_min_frozen=7),
+                                 dict(prior_min_frozen=-1), dict(prior_min_frozen=1.5)])
 def test_bad_params_are_refused(bad):
     with pytest.raises(ValueError, match="RegistrationParams"):
         RegistrationParams(**bad)
@@ -321,19 +322,26 @@ def test_pose_inverse_is_consistent_with_correction():
     assert err_mm < 0.02 and err_deg < 0.03
 
 
-def test_a_negligible_pose_prior_solves_as_open3d_does():
-    # prior_weight > 0 moves the six-direction solve from open3d's ICP to the Gauss-Newton
-    # solver; with a vanishing prior both land on the same pose.
+def _curved_overlap():
+    """A curved surface seen twice, the second scan about 1 deg / 2 mm off: every direction
+    fixed. Returns ``(P, E, args, kw)``: the scan, its nominal error, and the arguments of
+    :func:`register`."""
     Q = _surface(0.04)
     P = _surface(0.03, shift_m=SPACING / 2)
     E = make_T(Rotation.from_rotvec(np.radians(1.0) * np.array([1, 2, 3]) / np.sqrt(14))
                .as_matrix(), [1.5e-3, -1e-3, 0.8e-3])
     NQ = estimate_normals(Q, 3 * SPACING, towards=UP)
-    args = (transform_points(E, P), Q, NQ)
     kw = dict(pose_sigma_m=1e-3, pose_sigma_rad=np.radians(0.6), spacing_m=SPACING,
               view_direction=UP)
-    a = register(*args, RegistrationParams(), **kw)
-    b = register(*args, RegistrationParams(prior_weight=1e-9), **kw)
+    return P, E, (transform_points(E, P), Q, NQ), kw
+
+
+def test_a_negligible_pose_prior_solves_as_open3d_does():
+    # prior_weight > 0 moves the six-direction solve from open3d's ICP to the Gauss-Newton
+    # solver; with a vanishing prior both land on the same pose.
+    P, E, args, kw = _curved_overlap()
+    a = register(*args, RegistrationParams(prior_weight=0.0), **kw)
+    b = register(*args, RegistrationParams(prior_weight=1e-9, prior_min_frozen=0), **kw)
     assert a.accepted and b.accepted, (a.reason, b.reason)
     mm, deg = pose_errors(P, b.T_correction @ E, a.T_correction @ E)
     assert mm < 0.01 and deg < 0.01
@@ -363,3 +371,30 @@ def test_the_pose_prior_holds_a_sliding_rotation_near_the_nominal_pose():
     state, _ = fuse_scan(None, first, RegistrationParams())
     _, report = fuse_scan(state, second, RegistrationParams())
     assert not report.accepted and report.rule == "unresolved", report.reason
+
+
+def test_the_default_prior_holds_degenerate_solves_only():
+    # Since session 12 the declared pose error is a prior (0.001) on the solves that keep
+    # directions at the nominal pose; a solve in all six directions is open3d's ICP as
+    # before (to rounding: open3d's multithreaded sums differ by ~1e-17 between calls).
+    _, _, args, kw = _curved_overlap()
+    a = register(*args, RegistrationParams(), **kw)
+    b = register(*args, RegistrationParams(prior_weight=0.0), **kw)
+    assert RegistrationParams().prior_weight == 1e-3 and a.accepted and not a.frozen_axes
+    np.testing.assert_allclose(a.T_correction, b.T_correction, rtol=0, atol=1e-12)
+    # The pebble's view 8 onto view 1 (scanner seed 0): without the prior the degenerate
+    # solve slides 175 deg and is turned down (kinematic-bound); with it the scan registers
+    # within 1 mm / 1 deg of the truth.
+    from services.fusion.fusion import fuse_scan
+    from services.scanner.scanner import Scanner
+
+    scanner = Scanner("stone", pose_sigma_m=2e-3, pose_sigma_deg=1.0, seed=0)
+    first, second = scanner.capture(1), scanner.capture(8)
+    outcome = {}
+    for w in (0.0, 1e-3):
+        params = dataclasses.replace(RegistrationParams(), prior_weight=w)
+        state, _ = fuse_scan(None, first, params)
+        outcome[w] = fuse_scan(state, second, params)[1]
+    assert outcome[0.0].rule == "kinematic-bound", outcome[0.0].reason
+    assert outcome[1e-3].rule == "accepted-degenerate", outcome[1e-3].reason
+    assert outcome[1e-3].pose_error_mm < 1.0 and outcome[1e-3].pose_error_deg < 1.0

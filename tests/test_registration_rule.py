@@ -35,14 +35,18 @@ def test_the_strict_rule_and_the_tensor_normals_are_the_defaults():
     assert p == STRICT_REGISTRATION == PerceptionParams().registration
     assert (p.resolve_starts, p.min_degenerate_fitness, p.min_weakest_information,
             p.normals_method) == (3, 0.2, 5e-4, "tensor")
-    # the lenient rule differs in exactly the acceptance fields and the normals
+    # the lenient rule differs in exactly the acceptance fields, the normals and the pose
+    # prior (session 12's default; the lenient rule reproduces sessions 1-9, without one)
     lenient = LENIENT_REGISTRATION
     assert (lenient.resolve_starts, lenient.min_degenerate_fitness,
-            lenient.min_weakest_information, lenient.normals_method) == (0, 0.0, 0.0, "legacy")
+            lenient.min_weakest_information, lenient.normals_method,
+            lenient.prior_weight) == (0, 0.0, 0.0, "legacy", 0.0)
+    assert p.prior_weight == 1e-3 and p.prior_min_frozen == 1
     import dataclasses
 
     same = {f.name for f in dataclasses.fields(p)} - {
-        "resolve_starts", "min_degenerate_fitness", "min_weakest_information", "normals_method"}
+        "resolve_starts", "min_degenerate_fitness", "min_weakest_information", "normals_method",
+        "prior_weight"}
     assert all(getattr(p, n) == getattr(lenient, n) for n in same)
     assert set(REGISTRATION_RULES) == {"strict", "lenient"}
 
@@ -85,7 +89,7 @@ def _tree_under(value: str) -> subprocess.CompletedProcess:
             "p = RegistrationParams()\n"
             "print(DEFAULTS, p == LENIENT_REGISTRATION, STRICT_REGISTRATION.normals_method, "
             "STRICT_REGISTRATION.resolve_starts, AntipodalParams().front_share_scale, "
-            "AntipodalParams().lookahead_weight)\n")
+            "AntipodalParams().lookahead_weight, p.prior_weight)\n")
     import os
 
     env = {**os.environ, "NBV_DEFAULTS": value}
@@ -98,14 +102,14 @@ def test_nbv_defaults_session9_restores_the_defaults_of_sessions_1_to_9():
     # environment of their commands (docs/architecture.md, "Defaults that changed")
     old = _tree_under("session9")
     assert old.returncode == 0, old.stderr
-    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05", "0.5"]
+    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05", "0.5", "0.0"]
     now = _tree_under("")
     assert now.returncode == 0, now.stderr
-    assert now.stdout.split() == ["session11", "False", "tensor", "3", "0.2", "0.25"]
+    assert now.stdout.split() == ["session12", "False", "tensor", "3", "0.2", "0.25", "0.001"]
     bad = _tree_under("session8")
     assert bad.returncode != 0
-    assert "NBV_DEFAULTS: expected one of ('session11', 'session10', 'session9') (or unset), " \
-           "got 'session8'" in bad.stderr
+    assert ("NBV_DEFAULTS: expected one of ('session12', 'session11', 'session10', "
+            "'session9') (or unset), got 'session8'") in bad.stderr
 
 
 def test_nbv_defaults_session10_restores_session_10s_planner():
@@ -113,7 +117,15 @@ def test_nbv_defaults_session10_restores_session_10s_planner():
     # measured in session 10 reproduce with NBV_DEFAULTS=session10
     ten = _tree_under("session10")
     assert ten.returncode == 0, ten.stderr
-    assert ten.stdout.split() == ["session10", "False", "tensor", "3", "0.2", "0.5"]
+    assert ten.stdout.split() == ["session10", "False", "tensor", "3", "0.2", "0.5", "0.0"]
+
+
+def test_nbv_defaults_session11_restores_session_11s_registration():
+    # session 12 made the declared pose error a prior of the degenerate solves (0 -> 0.001);
+    # the figures measured in session 11 reproduce with NBV_DEFAULTS=session11
+    eleven = _tree_under("session11")
+    assert eleven.returncode == 0, eleven.stderr
+    assert eleven.stdout.split() == ["session11", "False", "tensor", "3", "0.2", "0.25", "0.0"]
 
 
 def test_the_fusion_service_reports_its_rule_by_name():

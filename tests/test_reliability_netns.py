@@ -262,7 +262,7 @@ class PoolNet(Net):
 def test_a_pool_across_two_namespaces_survives_losing_a_worker_of_each_kind(tmp_path):
     """Issue 14: two robots' scanners in one namespace, a fusion, grasp and planner worker in
     each of two compute namespaces (one run-log directory: the namespaces share the
-    filesystem, as hosts would share a network filesystem); four concurrent runs, and the
+    filesystem, as hosts would share a network filesystem); six concurrent runs, and the
     fusion and grasp workers owning most of them killed (-9) while the runs are in progress.
     Every run ends with the in-process loop's grasp, no scan lost or done twice, and the
     survivors took the runs over."""
@@ -273,7 +273,7 @@ def test_a_pool_across_two_namespaces_survives_losing_a_worker_of_each_kind(tmp_
     from services.bench.fleet import audit, fleet_cells, fleet_runs, reference
 
     cells = fleet_cells(2, data_dir="")  # block and stone: built in, no data needed
-    plan = fleet_runs(cells, 4, "netns-pool", "report")
+    plan = fleet_runs(cells, 6, "netns-pool", "report")
     refs = {r.run_id: reference(r) for r in plan}
     run_log = tmp_path / "runlog"
     net = PoolNet()
@@ -298,7 +298,7 @@ def test_a_pool_across_two_namespaces_survives_losing_a_worker_of_each_kind(tmp_
         err = tempfile.TemporaryFile()
         client = subprocess.Popen(
             ["ip", "netns", "exec", net.c, sys.executable, "-m", "services.bench.fleet",
-             "--connect", ENDPOINT, "--robots", "2", "--runs", "4", "--tag", "netns-pool",
+             "--connect", ENDPOINT, "--robots", "2", "--runs", "6", "--tag", "netns-pool",
              "--criterion", "report",
              "--expect", "scanner=2,fusion=2,grasp=2,planner=2"],
             cwd=REPO, env=dict(child_env(), NBV_DATA_DIR=""), stdin=subprocess.DEVNULL,
@@ -306,8 +306,8 @@ def test_a_pool_across_two_namespaces_survives_losing_a_worker_of_each_kind(tmp_
         net.procs.append(("client", client, err))
         ids = [r.run_id for r in plan]
 
-        # the fusion and grasp workers of the longest run (the stone's, 5 views): in progress
-        # when the kill lands, whatever the others do
+        # the fusion and grasp workers of the longest run (the stone's from azimuth 180, 7 views
+        # under session 12's defaults): in progress when the kill lands, whatever the others do
         longest = max(ids, key=lambda i: len(refs[i].views))
         assert len(refs[longest].views) >= 4
         victims = [hrw_owner(longest, [f"{service}-{h}" for h in hosts])

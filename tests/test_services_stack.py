@@ -269,13 +269,15 @@ def test_every_strategy_over_the_services_equals_nbv_evaluate(stack, strategy):
     # issue 11: RunRequest.strategy runs the model strategies too (they plan on fusion's
     # cloud, paired with the grasps of the same views); same views, grasp and JSON as the
     # in-process `nbv evaluate` for the same object and seed. The criterion is explicit: the
-    # comparison must not depend on the default. From azimuth 90 at Q >= 0.97 every strategy
-    # needs three views or more (seed 4, ig 7, antipodal 3 under session 10's defaults).
+    # comparison must not depend on the default. From azimuth 135 at Q >= 0.96 every strategy
+    # needs three views or more (seed 4, ig 6, antipodal 6 under session 12's defaults; from
+    # azimuth 90 at Q >= 0.97, the scenario before, `ig` finds none within 12 views with
+    # registration's pose prior).
     result = request_run(stack["session"], K, RunRequest(
-        f"stack-{strategy}", strategy=strategy, initial_azimuth_deg=90.0, seed=SEED,
-        criterion="report", quality_threshold=0.97), timeout_s=120)
+        f"stack-{strategy}", strategy=strategy, initial_azimuth_deg=135.0, seed=SEED,
+        criterion="report", quality_threshold=0.96), timeout_s=120)
     assert result.success, result.reason
-    want = evaluate_record(strategy, 90.0, "report", 0.97)
+    want = evaluate_record(strategy, 135.0, "report", 0.96)
     got = result_record(result)
     print(f"\n{strategy}: views {[v['id'] for v in result.views]}, Q "
           f"{result.grasp.quality:.6f}; nbv evaluate views {[v['id'] for v in want['views']]}")

@@ -484,11 +484,13 @@ def _first_look(pb: _Problem) -> Conditioning:
 def _solve(pb: _Problem, basis, centre0, radius) -> tuple[np.ndarray, np.ndarray]:
     """Register from the nominal pose moving only in ``span(basis)``: (T, pairs).
 
-    All six directions: open3d ICP. Fewer, or with the pose prior (``prior_weight``):
+    All six directions: open3d ICP. Fewer, or with the pose prior (``prior_weight``, on
+    solves that keep at least ``prior_min_frozen`` directions at the nominal pose):
     degeneracy-aware Gauss-Newton ICP (:func:`~services.fusion.degeneracy.constrained_icp`)
     about ``centre0``.
     """
-    prior = _prior(pb, radius)
+    prior = (_prior(pb, radius) if 6 - basis.shape[1] >= pb.params.prior_min_frozen
+             else None)
     if basis.shape[1] == 6 and prior is None:
         return _icp_open3d(pb.coarse, pb.full, pb.stages, pb.params)
     T, tree = constrained_icp(pb.P, pb.Q, pb.normals, pb.stages, basis, centre0, radius,
