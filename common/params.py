@@ -327,8 +327,8 @@ class RegistrationParams:
         session 12; ``NBV_DEFAULTS=session11`` and earlier: 0): measured
         (docs/results_suite_notes.md, "Session 12") on the tuning objects over nine scanner
         seeds and held out over five, and on the bunny's 225 registrations (strict rule:
-        180 right / 0 wrong accepted against 176 / 0 without; ``python -m
-        services.bench.acceptance``).
+        unchanged, 176 right / 0 wrong accepted, its accepted solves being full-rank; on every
+        solve, ``prior_min_frozen`` 0, 180 / 0; ``python -m services.bench.acceptance``).
     prior_min_frozen : int
         The prior applies to solves that keep at least this many of the six directions at
         the nominal pose (the degeneracy-aware solver's; 1, the default: every degenerate
