@@ -80,21 +80,30 @@ def registrability(strategy, D, front=None) -> dict:
             "reg_front": strategy.grid.front_share(D)}
 
 
+def _first_decision(scanner, r0: int, loop, perc):
+    """``antipodal`` after the first view ``r0`` (a row of ``scanner.view_sphere``), as the
+    loop takes it: ``(planner, perception step, its GraspSet, the chosen row or None)``."""
+    from services.perception.pipeline import perceive_messages
+    from services.planner.planner import Planner, ScanOutcome, make_strategy
+
+    scan0 = scanner.capture(int(scanner.view_sphere.ids[r0]), run_id="study")
+    step, patches, grasps = perceive_messages(None, scan0, perc, "study")
+    planner = Planner(scanner.view_sphere, make_strategy("antipodal", loop), loop,
+                      run_id="study")
+    chosen = planner.step(ScanOutcome(r0, step.report, patches, grasps,
+                                      cloud=step.state)).decision.next_row
+    return planner, step, grasps, chosen
+
+
 def study(cname: str, objects: list[str], initial: str = "all", scanner_seed: int = 0
           ) -> list[dict]:
     """The rows of every (object, initial view) of condition ``cname``; ``initial`` as
     ``nbv evaluate --initial`` (``all``: the 8 initial azimuths at elevation 45);
     ``scanner_seed`` the scanner's noise and pose errors (``nbv_suite.py --scanner-seed``)."""
     from services.grasp.stage import grasp_set_message
-    from services.perception.pipeline import perceive, perceive_messages
+    from services.perception.pipeline import perceive
     from services.planner.loop import initial_rows
-    from services.planner.planner import (
-        Planner,
-        ScanOutcome,
-        best_so_far,
-        make_strategy,
-        meets_criterion,
-    )
+    from services.planner.planner import best_so_far, meets_criterion
 
     cond = nbv_suite.SUITE[cname]
     available = nbv_suite.objects()
@@ -105,24 +114,16 @@ def study(cname: str, objects: list[str], initial: str = "all", scanner_seed: in
         sphere = scanner.view_sphere
         D = sphere.directions
         for r0 in initial_rows(sphere, initial, loop.initial_elevation_deg):
-            strategy = make_strategy("antipodal", loop)
-            planner = Planner(sphere, strategy, loop, run_id="study")
-            scan0 = scanner.capture(int(sphere.ids[r0]), run_id="study")
-            step, patches, grasps = perceive_messages(None, scan0, perc, "study")
-            chosen = planner.step(ScanOutcome(r0, step.report, patches, grasps,
-                                              cloud=step.state)).decision.next_row
+            planner, first, gs0, chosen = _first_decision(scanner, r0, loop, perc)
             if chosen is None:  # the first view already ends the run
                 continue
+            strategy = planner.strategy
             feasible = planner._feasible()
             score, one, two, ig = strategy._scores(D, strategy._travel(sphere),
                                                    strategy.pairs())
             front = strategy.grid.front_images(D)
             overlap = strategy.overlap(D, front)
             reg = registrability(strategy, D, front)
-            first = perceive(None, scan0, perc)
-            gs0 = grasp_set_message("study", 1, first.state.points.shape[0],
-                                    first.patches.centres.shape[0], first.evaluation,
-                                    perc.top_k)
             best0 = best_so_far(None, gs0, loop.earlier_grasps, loop.measure,
                                 loop.weight_safety)
             for r in range(len(sphere)):
@@ -235,8 +236,7 @@ def replay(rows: list[dict]) -> dict:
     registered completes it (what a perfect prediction of registration would take, scored
     as the study recorded)."""
     from common import messages as m
-    from services.perception.pipeline import perceive_messages
-    from services.planner.planner import Planner, ScanOutcome, make_strategy
+    from services.planner.planner import ScanOutcome
 
     groups = collections.defaultdict(dict)
     for r in rows:
@@ -249,12 +249,8 @@ def replay(rows: list[dict]) -> dict:
         loop, perc = nbv_suite.params(cond, nbv_suite.criterion_of(cname))
         scanner = nbv_suite.make_scanner(available[o], cond, seed)
         sphere = scanner.view_sphere
-        r0 = sphere.index_of(int(initial))
-        step, patches, grasps = perceive_messages(
-            None, scanner.capture(int(initial), run_id="study"), perc, "study")
-        planner = Planner(sphere, make_strategy("antipodal", loop), loop, run_id="study")
-        row = planner.step(ScanOutcome(r0, step.report, patches, grasps,
-                                       cloud=step.state)).decision.next_row
+        planner, _, _, row = _first_decision(scanner, sphere.index_of(int(initial)), loop,
+                                             perc)
         c = per.setdefault(o, dict.fromkeys(("first_views", "chosen_registers",
                                              "chosen_completes", "refusals",
                                              "completes_at_registered",
