@@ -117,6 +117,8 @@ def make_scanner(src: str, cond: dict, seed: int = 0):
 REGISTRATION_SET: dict = {}
 #: ``--antipodal-set``'s fields, recorded beside each run like the registration's.
 ANTIPODAL_SET: dict = {}
+#: ``--executable-set``: ExecutableParams fields every condition's runs get (experiments).
+EXECUTABLE_SET: dict = {}
 
 
 def overrides() -> dict:
@@ -127,6 +129,8 @@ def overrides() -> dict:
         out["antipodal"] = dict(ANTIPODAL_SET)
     if REGISTRATION_SET:
         out["registration"] = dict(REGISTRATION_SET)
+    if EXECUTABLE_SET:
+        out["executable"] = dict(EXECUTABLE_SET)
     return out
 
 #: Every run's view budget (a failed run counts as this many views).
@@ -154,6 +158,9 @@ def params(cond: dict, criterion: str = "report", registration: str | None = Non
     if REGISTRATION_SET:
         perc = dataclasses.replace(perc, registration=dataclasses.replace(
             perc.registration, **REGISTRATION_SET))
+    if EXECUTABLE_SET:
+        perc = dataclasses.replace(perc, executable=dataclasses.replace(
+            perc.executable, **EXECUTABLE_SET))
     return (LoopParams(criterion=criterion, quality_threshold=threshold, max_views=MAX_VIEWS),
             perc)
 
@@ -313,6 +320,15 @@ def set_registration(ap, items: list[str]) -> None:
                                           items, strings=True))
 
 
+def set_executable(ap, items: list[str]) -> None:
+    """``--executable-set``: these ``ExecutableParams`` fields for every run of this process
+    (:data:`EXECUTABLE_SET`, read by :func:`params`)."""
+    from common.params import ExecutableParams
+
+    EXECUTABLE_SET.update(_field_values(ap, "--executable-set", ExecutableParams(), items,
+                                        strings=True))
+
+
 def main() -> int:
     from common.params import registration_rule_name
 
@@ -341,6 +357,9 @@ def main() -> int:
                     help="experiments: run every strategy with these RegistrationParams "
                          "fields changed (numbers, fractions or text), e.g. prior_weight=0.01 "
                          "or normals_method=legacy")
+    ap.add_argument("--executable-set", nargs="*", default=[], metavar="NAME=VALUE",
+                    help="experiments: run every strategy with these ExecutableParams fields "
+                         "changed, e.g. rest_depth_m=0.01")
     ap.add_argument("--pool", nargs="*", default=[], metavar="SEED_FILE",
                     help="write to FILE the suite files of several scanner seeds as one "
                          "(their runs together, per cell present in all), then print it")
@@ -362,6 +381,8 @@ def main() -> int:
         set_antipodal(ap, a.antipodal_set)
     if a.registration_set:
         set_registration(ap, a.registration_set)
+    if a.executable_set:
+        set_executable(ap, a.executable_set)
     path = Path(a.json)
     if a.pool:
         path.write_text(json.dumps(pool(a.pool), indent=1))

@@ -26,6 +26,7 @@ from services.grasp.executable import (
     check_poses,
     coarse_obstacles,
     executable_grasps,
+    executable_messages,
 )
 from services.grasp.grasps import GraspEvaluation, GraspParams, evaluate_grasps
 from services.grasp.gripper import (
@@ -438,7 +439,6 @@ def test_ferrari_canny_soft_properties():
 
 def test_executable_grasps_travel_as_messages(exact_block):
     from common.codec import decode, encode
-    from services.grasp.executable import executable_messages
 
     st = _fuse(exact_block, [(0.0, 45.0), (180.0, 45.0)])
     patches = find_patches(st.points, st.view_dirs)
@@ -485,3 +485,75 @@ def test_a_view_registered_just_below_the_table_carves_only_with_the_tolerance()
     assert DepthMaps(cloud, lower, maps.params).directions.shape == (0, 3)
     with pytest.raises(ValueError, match="below_table_tolerance_rad"):
         VisibilityParams(below_table_tolerance_rad=-0.1)
+
+
+# -- pads resting on the surface in front of a contact (ExecutableParams.rest_depth_m) -----
+def _spool(rim_m: float = 0.005, step: float = 0.0015) -> np.ndarray:
+    """A can lying along x on the table: radius 30 mm, 100 mm long between its rims, each end
+    a flat disc (radius 27 mm) recessed ``rim_m`` inside a rim ring; centre 35 mm up."""
+    r, half, cz = 0.030, 0.050, 0.035
+    th = np.arange(0.0, 2 * np.pi, step / r)
+    xs = np.arange(-half, half + 1e-9, step)
+    side = np.stack([np.repeat(xs, th.size), np.tile(r * np.cos(th), xs.size),
+                     cz + np.tile(r * np.sin(th), xs.size)], axis=1)
+    g = np.arange(-0.027, 0.027 + 1e-9, step)
+    yy, zz = np.meshgrid(g, g)
+    disc = (yy ** 2 + zz ** 2) <= 0.027 ** 2
+    parts = [side]
+    for sx in (-1.0, 1.0):
+        parts.append(np.stack([np.full(disc.sum(), sx * (half - rim_m)), yy[disc],
+                               cz + zz[disc]], axis=1))
+        ring = np.arange(0.027, r + 1e-9, step / 2)
+        for rr in ring:
+            t = np.arange(0.0, 2 * np.pi, step / rr)
+            parts.append(np.stack([np.full(t.size, sx * half), rr * np.cos(t),
+                                   cz + rr * np.sin(t)], axis=1))
+    return np.vstack(parts)
+
+
+def test_rest_contacts_move_out_to_the_outermost_surface_within_reach():
+    from scipy.spatial import cKDTree
+
+    from services.grasp.executable import rest_contacts
+
+    # Contact 1 at the origin closing along +x: points 4 mm outside it (x = -4 mm) within
+    # 20 mm of the closing line, one 8 mm out but 30 mm aside, one 15 mm out (past the depth).
+    pts = np.array([[-0.004, 0.010, 0.0], [-0.008, 0.030, 0.0], [-0.015, 0.0, 0.0],
+                    [0.002, 0.0, 0.0], [0.1, 0.0, 0.0], [0.1015, 0.0, 0.0]])
+    p1, p2 = np.zeros((1, 3)), np.array([[0.1, 0.0, 0.0]])
+    q1, q2, h = rest_contacts(cKDTree(pts), pts, p1, p2, depth_m=0.010, radius_m=0.020)
+    np.testing.assert_allclose(h, [[0.004, 0.0015]], atol=1e-12)
+    np.testing.assert_allclose(q1, [[-0.004, 0.0, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(q2, [[0.1015, 0.0, 0.0]], atol=1e-12)
+    # Nothing in front: the contacts stay.
+    q1, q2, h = rest_contacts(cKDTree(pts[3:5]), pts[3:5], p1, p2, 0.010, 0.020)
+    assert h.tolist() == [[0.0, 0.0]] and q1.tolist() == p1.tolist()
+
+
+def test_pads_close_on_a_cans_rims_with_rest_depth():
+    cloud = _spool(rim_m=0.005)
+    p1, p2 = [-0.045, 0.0, 0.035], [0.045, 0.0, 0.035]
+    ev = _evaluation(p1, p2, [-1, 0, 0], [1, 0, 0], cloud)
+    base = dict(check_unknown=False, com_estimate="surface")
+    # Without resting (session 12's check): the rims stand 5 mm outside the recessed ends,
+    # inside the pads' reach.
+    ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
+                           params=ExecutableParams(rest_depth_m=0.0, **base))
+    assert ex.reason.tolist()[0] in (CLOUD, PAD_OVERLAP) and len(ex) == 0
+    # A depth short of the rim leaves it an obstacle.
+    ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
+                           params=ExecutableParams(rest_depth_m=0.003, **base))
+    assert len(ex) == 0
+    # Resting on the rims (the default): executable, contacts on the rim planes, 100 mm apart.
+    assert ExecutableParams().rest_depth_m == 0.010
+    ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
+                           params=ExecutableParams(**base))
+    assert ex.reason.tolist() == [EXECUTABLE] and ex.rested.tolist() == [True]
+    np.testing.assert_allclose(ex.p1[0, 0], -0.050, atol=1e-9)
+    np.testing.assert_allclose(ex.p2[0, 0], 0.050, atol=1e-9)
+    assert ex.opening_m[0] >= 0.100
+    g = executable_messages(ev, ex)[0]
+    np.testing.assert_allclose(g.width, 0.100, atol=1e-9)
+    np.testing.assert_allclose(g.p1, ex.p1[0])
+    # The pads rest on the rim ring: a torsion lever of the ring's radius, not the disc's.
+    assert ex.torsion_lever_m[0].min() > 0.02

@@ -58,8 +58,8 @@ from services.grasp.wrench import disc_torsion_lever, gravity_resistance
 
 __all__ = ["ExecutableParams", "ExecutableGrasps", "REASONS", "executable_grasps",
            "executable_messages",
-           "check_poses", "coarse_obstacles", "EXECUTABLE", "WIDTH", "TABLE", "PAD_OVERLAP",
-           "CLOUD", "UNKNOWN"]
+           "check_poses", "coarse_obstacles", "rest_contacts", "EXECUTABLE", "WIDTH", "TABLE",
+           "PAD_OVERLAP", "CLOUD", "UNKNOWN"]
 
 #: Reason codes, in check order; 0 = executable.
 REASONS = ("executable", "width", "table", "pad_overlap", "cloud", "unknown")
@@ -120,6 +120,12 @@ class ExecutableGrasps:
     grip_force_n, design_mu : float
         The gripper's squeeze per pad (``GripperParams.grip_force_n``) and the friction of
         ``q_gravity_design`` (``params.design_mu``).
+    p1, p2 : (e, 3) float64 or None
+        Per executable grasp, the contacts the pads close on: the pair's patch centres, or,
+        for a grasp found with ``ExecutableParams.rest_depth_m``, those moved out to the
+        surface in front of them.
+    rested : (e,) bool or None
+        Whether a grasp's contacts were moved so (:func:`rest_contacts`).
     """
 
     rows: np.ndarray
@@ -143,6 +149,9 @@ class ExecutableGrasps:
     mass_kg: float | None = None
     grip_force_n: float | None = None
     design_mu: float | None = None
+    p1: np.ndarray | None = None
+    p2: np.ndarray | None = None
+    rested: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.rows.shape[0])
@@ -419,6 +428,38 @@ def _palm_pass(kind, O, infl, L, stage, clearance, mid, a, e0, e1, xbox, zbox, h
     clearance[rows] = np.minimum(clearance[rows], d)
 
 
+def rest_contacts(tree, points, p1, p2, depth_m: float, radius_m: float):
+    """Contacts moved out to the outermost surface in front of them (``rest_depth_m``).
+
+    For each pair, the cloud points at most ``depth_m`` outside contact ``k``'s plane (the
+    plane through it normal to the closing axis ``a = (p2 - p1) / |p2 - p1|``, outside =
+    away from the other contact) and within ``radius_m`` of the closing line are what a pad
+    closing there meets first; the contact moves out to the outermost of them.
+    ``tree``: a ``scipy.spatial.cKDTree`` of ``points``. Returns ``(q1, q2, h)``: the moved
+    contacts (B, 3) and the moves (B, 2), metres (0 where nothing is in front).
+    """
+    B = p1.shape[0]
+    h = np.zeros((B, 2))
+    if B == 0 or points.shape[0] == 0:
+        return p1.copy(), p2.copy(), h
+    a = p2 - p1
+    a /= np.linalg.norm(a, axis=1, keepdims=True)
+    reach = math.hypot(radius_m, depth_m)
+    for side, (c, out) in enumerate(((p1, -a), (p2, a))):
+        hits = tree.query_ball_point(c, reach)
+        lens = np.fromiter((len(x) for x in hits), dtype=np.int64, count=B)
+        if not lens.any():
+            continue
+        idx = np.concatenate([np.asarray(x, dtype=np.int64) for x in hits])
+        pair = np.repeat(np.arange(B), lens)
+        rel = points[idx] - c[pair]
+        up = np.einsum("ij,ij->i", rel, out[pair])
+        lat2 = np.einsum("ij,ij->i", rel, rel) - up * up
+        ok = (up > 0) & (up <= depth_m) & (lat2 <= radius_m * radius_m)
+        np.maximum.at(h[:, side], pair[ok], up[ok])
+    return p1 - h[:, :1] * a, p2 + h[:, 1:] * a, h
+
+
 def _support_levers(points, p1, p2, T, offsets_sel, gripper, params) -> np.ndarray:
     """``(e, 2)`` mean distance of the points each pad rests on from its contact, metres.
 
@@ -517,6 +558,11 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
     angles = params.angles()
     K, C = angles.size, offsets.size
     found_rows, found_k, found_c, found_T, found_clear = [], [], [], [], []
+    found_p1, found_p2, found_rested = [], [], []
+    tree = None
+    if params.rest_depth_m > 0 and n:
+        from scipy.spatial import cKDTree
+        tree = cKDTree(P)
     examined, reasons = [], []
     limit = params.max_executable
     p1_all, p2_all, w_all = ev.p1, ev.p2, ev.width
@@ -524,12 +570,34 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
         order = order[:params.max_examined]
     for start in range(0, order.size, params.batch_pairs):
         rows = order[start:start + params.batch_pairs]
-        stage, clear, T = check_poses({"p1": p1_all[rows], "p2": p2_all[rows],
-                                       "width": w_all[rows]}, P, U, infl, gripper, params,
-                                      approach_m, palm_obstacles)
+        c1, c2 = p1_all[rows].copy(), p2_all[rows].copy()
+        stage, clear, T = check_poses({"p1": c1, "p2": c2, "width": w_all[rows]}, P, U, infl,
+                                      gripper, params, approach_m, palm_obstacles)
         flat_stage = stage.reshape(rows.size, K * C)
         passed = flat_stage == _PASSED
         pair_stage = np.where(passed.any(axis=1), _PASSED, flat_stage.max(axis=1))
+        rested = np.zeros(rows.size, dtype=bool)
+        if tree is not None:
+            # Pads that met the cloud in front of a contact: close on that surface instead.
+            again = np.flatnonzero((pair_stage == CLOUD) | (pair_stage == PAD_OVERLAP))
+            q1, q2, h = rest_contacts(tree, P, c1[again], c2[again], params.rest_depth_m,
+                                      0.5 * gripper.pad_length_m)
+            moved = h.max(axis=1) > 0
+            again, q1, q2 = again[moved], q1[moved], q2[moved]
+            if again.size:
+                st2, cl2, T2 = check_poses({"p1": q1, "p2": q2,
+                                            "width": np.linalg.norm(q2 - q1, axis=1)}, P, U,
+                                           infl, gripper, params, approach_m, palm_obstacles)
+                ok = (st2 == _PASSED).any(axis=(1, 2))
+                better = ok | (st2.reshape(again.size, -1).max(axis=1) > pair_stage[again])
+                for i in np.flatnonzero(better):
+                    r = again[i]
+                    stage[r], clear[r], T[r] = st2[i], cl2[i], T2[i]
+                    if ok[i]:
+                        c1[r], c2[r], rested[r] = q1[i], q2[i], True
+                flat_stage = stage.reshape(rows.size, K * C)
+                passed = flat_stage == _PASSED
+                pair_stage = np.where(passed.any(axis=1), _PASSED, flat_stage.max(axis=1))
         # Best pose: largest (capped) clearance, then deepest pad, then nearest straight down.
         down_rank = np.minimum(np.arange(K), K - np.arange(K))            # 0 = straight down
         key = (np.round(clear.reshape(rows.size, K * C) / 1e-5)
@@ -548,6 +616,9 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
                 found_c.append(c)
                 found_T.append(T[r, k])
                 found_clear.append(float(clear[r, k, c]))
+                found_p1.append(c1[r])
+                found_p2.append(c2[r])
+                found_rested.append(bool(rested[r]))
                 if limit is not None and len(found_rows) >= limit:
                     break
         if limit is not None and len(found_rows) >= limit:
@@ -557,10 +628,14 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
     rows = np.asarray(found_rows, dtype=np.int64)
     Ts = np.asarray(found_T).reshape(-1, 4, 4)
     off = offsets[np.asarray(found_c, dtype=np.int64)] if rows.size else np.zeros(0)
-    levers = _support_levers(P, p1_all[rows], p2_all[rows], Ts, off, gripper, params)
-    qg = (gravity_resistance(p1_all[rows], p2_all[rows], ev.n1[rows], ev.n2[rows], com,
+    fp1 = np.asarray(found_p1, dtype=np.float64).reshape(-1, 3)
+    fp2 = np.asarray(found_p2, dtype=np.float64).reshape(-1, 3)
+    f_rested = np.asarray(found_rested, dtype=bool)
+    fw = np.where(f_rested, np.linalg.norm(fp2 - fp1, axis=1), w_all[rows])
+    levers = _support_levers(P, fp1, fp2, Ts, off, gripper, params)
+    qg = (gravity_resistance(fp1, fp2, ev.n1[rows], ev.n2[rows], com,
                              mu, levers) if rows.size else np.zeros(0))
-    qd = (gravity_resistance(p1_all[rows], p2_all[rows], ev.n1[rows], ev.n2[rows], com,
+    qd = (gravity_resistance(fp1, fp2, ev.n1[rows], ev.n2[rows], com,
                              params.design_mu, levers) if rows.size else np.zeros(0))
     if params.rank_by == "q_gravity" and rows.size:
         final = np.lexsort((np.arange(rows.size), -qg))
@@ -571,7 +646,7 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
     return ExecutableGrasps(
         rows=rows[final], T_world_gripper=Ts[final], approach=Ts[final][:, :3, 2].copy(),
         approach_angle=ang[final], pad_offset_m=off[final],
-        opening_m=gripper.opening(w_all[rows])[final] if rows.size else np.zeros(0),
+        opening_m=gripper.opening(fw)[final] if rows.size else np.zeros(0),
         clearance_m=np.asarray(found_clear)[final] if rows.size else np.zeros(0),
         torsion_lever_m=levers[final], q_gravity=qg[final],
         examined=np.asarray(examined, dtype=np.int64), reason=np.asarray(reasons, np.int64),
@@ -579,7 +654,9 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
         timings_ms=timings, com=np.asarray(com, dtype=np.float64).copy(),
         q_gravity_design=qd[final], volume_m3=float(volume),
         mass_kg=float(volume) * float(params.density_kg_m3),
-        grip_force_n=float(gripper.grip_force_n), design_mu=float(params.design_mu))
+        grip_force_n=float(gripper.grip_force_n), design_mu=float(params.design_mu),
+        p1=fp1[final], p2=fp2[final],
+        rested=f_rested[final])
 
 
 def executable_messages(evaluation, executable: ExecutableGrasps, top_k: int | None = 10):
@@ -596,9 +673,13 @@ def executable_messages(evaluation, executable: ExecutableGrasps, top_k: int | N
     out = []
     for i in range(g):
         r = int(ex.rows[i])
-        out.append(Grasp(p1=ev.centres[ev.i[r]].copy(), p2=ev.centres[ev.j[r]].copy(),
+        rested = ex.rested is not None and bool(ex.rested[i])
+        p1 = ex.p1[i].copy() if rested else ev.centres[ev.i[r]].copy()
+        p2 = ex.p2[i].copy() if rested else ev.centres[ev.j[r]].copy()
+        width = float(np.linalg.norm(p2 - p1)) if rested else float(ev.width[r])
+        out.append(Grasp(p1=p1, p2=p2,
                          n1=ev.normals[ev.i[r]].copy(), n2=ev.normals[ev.j[r]].copy(),
-                         width=float(ev.width[r]), q_friction=float(ev.q_friction[r]),
+                         width=width, q_friction=float(ev.q_friction[r]),
                          q_distance=float(ev.q_distance[r]), quality=float(ev.quality[r]),
                          mu_min=float(ev.mu_min[r]), approach=ex.approach[i].copy(),
                          T_world_gripper=ex.T_world_gripper[i].copy(),
