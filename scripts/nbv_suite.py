@@ -515,22 +515,28 @@ _DEFAULTS_NOTE = """Measured in session 10 with its defaults: the strict registr
 tensor normals, and `antipodal`'s front share 0.2 (docs/architecture.md, "Defaults that
 changed"; the suite of sessions 1-9 repeats with `NBV_DEFAULTS=session9`)."""
 
-_COMMANDS = {
-    "executable": _DEFAULTS_NOTE + """
+#: The defaults the executable suite's page was measured with (session 12's, measured in
+#: session 13).
+_EXECUTABLE_NOTE = """Measured in session 13 with session 12's defaults, today's
+(docs/architecture.md, "Defaults that changed"): the strict registration with the tensor
+normals and the pose prior on its degenerate solves, `antipodal`'s front share 0.2 and
+look-ahead weight 0.25. Scanner seed 0; `antipodal` over seeds 0-4 and 0-8:
+[results_suite_notes.md](results_suite_notes.md), "Session 12" and "Session 13". The page
+measured with session 10's defaults (its figures repeat with `NBV_DEFAULTS=session10` and the
+commands below) is docs/results_suite.md at commit bf4991a."""
 
-Produced by (raw figures: `/work/coord/s10/exe0.json`,
-outside the repository; the bunny scans only under `x35`, with 1 random seed, and without the
-oracle: one oracle node is an executable search on a fused cloud of up to 40k points, and the
-oracle had not finished the first of its 10 initial views after 7 minutes, session 5):
+_COMMANDS = {
+    "executable": _EXECUTABLE_NOTE + """
+
+Produced by (raw figures outside the repository; the bunny scans, in which no strategy finds
+a grasp that holds their estimated weight, were not re-run: session 10's page has them):
 
 ```
 S="nice -n 10 .venv/bin/python scripts/nbv_suite.py"
 H="block stone YcbFoamBrick YcbGelatinBox YcbPottedMeatCan YcbTomatoSoupCan"
 $S --json BASE.json --strategies oracle seed ig random --objects $H
 $S --json ANTI.json --strategies antipodal --objects $H
-$S --json BUNNY.json --conditions x35 --objects bunny-scans \\
-   --strategies antipodal seed ig random --random-seeds 1
-$S --json /work/coord/s10/exe0.json --merge BASE.json ANTI.json BUNNY.json \\
+$S --json EXE0.json --merge BASE.json ANTI.json \\
    --from-json --markdown docs/results_suite.md --plot docs/img/views_suite.png
 ```""",
     "report": _DEFAULTS_NOTE + """

@@ -535,19 +535,19 @@ def test_pads_close_on_a_cans_rims_with_rest_depth():
     p1, p2 = [-0.045, 0.0, 0.035], [0.045, 0.0, 0.035]
     ev = _evaluation(p1, p2, [-1, 0, 0], [1, 0, 0], cloud)
     base = dict(check_unknown=False, com_estimate="surface")
-    # Without resting (session 12's check): the rims stand 5 mm outside the recessed ends,
-    # inside the pads' reach.
+    # Without resting (the default): the rims stand 5 mm outside the recessed ends, inside
+    # the pads' reach.
+    assert ExecutableParams().rest_depth_m == 0.0
     ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
-                           params=ExecutableParams(rest_depth_m=0.0, **base))
+                           params=ExecutableParams(**base))
     assert ex.reason.tolist()[0] in (CLOUD, PAD_OVERLAP) and len(ex) == 0
     # A depth short of the rim leaves it an obstacle.
     ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
                            params=ExecutableParams(rest_depth_m=0.003, **base))
     assert len(ex) == 0
-    # Resting on the rims (the default): executable, contacts on the rim planes, 100 mm apart.
-    assert ExecutableParams().rest_depth_m == 0.010
+    # Resting on the rims: executable, contacts on the rim planes, 100 mm apart.
     ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
-                           params=ExecutableParams(**base))
+                           params=ExecutableParams(rest_depth_m=0.010, **base))
     assert ex.reason.tolist() == [EXECUTABLE] and ex.rested.tolist() == [True]
     np.testing.assert_allclose(ex.p1[0, 0], -0.050, atol=1e-9)
     np.testing.assert_allclose(ex.p2[0, 0], 0.050, atol=1e-9)
