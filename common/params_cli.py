@@ -177,6 +177,15 @@ def add_horizon_arg(group) -> None:
                             "(VisibilityParams.below_table_tolerance_rad; default 2; 0: off)")
 
 
+def add_rest_arg(group) -> None:
+    """``--rest-depth-mm`` (read by :func:`perception_params_from_args`)."""
+    group.add_argument("--rest-depth-mm", type=float, default=None, metavar="MM",
+                       help="opt-in: a pad that meets the cloud at most this far in front of "
+                            "its contact closes on that surface instead of rejecting the pair "
+                            "(ExecutableParams.rest_depth_m; default 0: off; measured at 10, "
+                            "docs/grasping.md)")
+
+
 def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> None:
     """The grasp stage's flags: ``--mu`` (unless given by :func:`add_loop_args`), ``--top-k``."""
     g = parser.add_argument_group("grasp")
@@ -195,6 +204,7 @@ def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> Non
     g.add_argument("--gripper", choices=sorted(GRIPPERS), default=None,
                    help=f"gripper preset (common.params.GRIPPERS; {default_gripper})")
     add_horizon_arg(g)
+    add_rest_arg(g)
     g.add_argument("--grip-force", type=float, default=None, metavar="N",
                    help=f"squeeze of each pad, newtons: what the weight rule divides the "
                         f"estimated weight by and the physics check's pads squeeze with "
@@ -243,6 +253,13 @@ def perception_params_from_args(args: argparse.Namespace) -> PerceptionParams:
             raise ValueError(f"--horizon-tolerance-deg: expected degrees in [0, 90), got "
                              f"{horizon!r} ({exc})") from None
         executable = dataclasses.replace(executable, visibility=visibility)
+    rest = getattr(args, "rest_depth_mm", None)
+    if rest is not None:
+        try:  # ExecutableParams checks the value; the error names the flag too
+            executable = dataclasses.replace(executable, rest_depth_m=1e-3 * float(rest))
+        except ValueError as exc:
+            raise ValueError(f"--rest-depth-mm: expected a depth >= 0 in millimetres, got "
+                             f"{rest!r} ({exc})") from None
     return dataclasses.replace(base, grasps=grasps, top_k=top_k, gripper=gripper,
                                executable_search=bool(search),
                                registration=registration, executable=executable)

@@ -54,9 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--horizon-tolerance-deg", default=None,
                    help="nbv evaluate's --horizon-tolerance-deg (docs/grasping.md, 'Views at "
                         "the horizon'; default: off)")
+    p.add_argument("--rest-depth-mm", default=None,
+                   help="nbv evaluate's --rest-depth-mm (opt-in; docs/grasping.md; default: "
+                        "off)")
     args = p.parse_args(argv)
     extra = ([] if args.horizon_tolerance_deg is None
              else ["--horizon-tolerance-deg", str(args.horizon_tolerance_deg)])
+    if args.rest_depth_mm is not None:
+        extra += ["--rest-depth-mm", str(args.rest_depth_mm)]
     out = Path(args.out or tempfile.mkdtemp(prefix="nbv-exec-"))
     out.mkdir(parents=True, exist_ok=True)
     rows = []

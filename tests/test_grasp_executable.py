@@ -130,6 +130,12 @@ def test_the_gripper_is_in_the_parameter_tree_and_one_flag_switches_it():
     assert vis.below_table_tolerance_rad == pytest.approx(math.radians(1.5))
     with pytest.raises(ValueError, match="horizon-tolerance-deg"):
         perception_params_from_args(ap.parse_args(["--horizon-tolerance-deg", "-1"]))
+    # resting the pads (opt-in) is given in millimetres at the edge, metres inside
+    assert perception_params_from_args(ap.parse_args([])).executable.rest_depth_m == 0.0
+    ex = perception_params_from_args(ap.parse_args(["--rest-depth-mm", "10"])).executable
+    assert ex.rest_depth_m == pytest.approx(0.010)
+    with pytest.raises(ValueError, match="--rest-depth-mm: expected a depth >= 0"):
+        perception_params_from_args(ap.parse_args(["--rest-depth-mm", "-1"]))
 
 
 def test_grasp_frames_are_right_handed_and_start_straight_down():

@@ -10,6 +10,7 @@ from common.params_cli import (
     add_horizon_arg,
     add_loop_args,
     add_registration_args,
+    add_rest_arg,
     loop_params_from_args,
 )
 from common.params_cli import perception_params_from_args as perception_from_args
@@ -247,6 +248,7 @@ def add_commands(sub) -> None:
     add_loop_args(p)
     add_registration_args(p)
     add_horizon_arg(p)
+    add_rest_arg(p)
     p.add_argument("--strategy", choices=("seed", "random", "oracle", "ig", "antipodal"),
                    default="seed")
     p.add_argument("--timings", action="store_true",
