@@ -18,18 +18,16 @@ import math
 import os
 from dataclasses import dataclass, field, fields, replace
 
-#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session13`` (the current ones, also when the
-#: variable is unset or empty), ``session12`` (session 12's: the pads do not rest on the
-#: surface in front of a contact, ``ExecutableParams.rest_depth_m`` 0), ``session11``
-#: (session 11's: also no pose prior in registration),
+#: Sets of defaults ``NBV_DEFAULTS`` may name: ``session12`` (the current ones, also when the
+#: variable is unset or empty), ``session11`` (session 11's: no pose prior in registration),
 #: ``session10`` (also ``antipodal``'s look-ahead weight 0.5) and ``session9`` (those of
 #: sessions 1-9: the lenient registration with open3d's legacy normals, ``antipodal``'s front
 #: share 0.05 and look-ahead weight 0.5; docs/architecture.md, "Defaults that changed").
-DEFAULTS_SETS = ("session13", "session12", "session11", "session10", "session9")
+DEFAULTS_SETS = ("session12", "session11", "session10", "session9")
 
 
 def _defaults_set() -> str:
-    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session13"
+    value = os.environ.get("NBV_DEFAULTS", "").strip() or "session12"
     if value not in DEFAULTS_SETS:
         raise ValueError(f"NBV_DEFAULTS: expected one of {DEFAULTS_SETS} (or unset), got "
                          f"{value!r}")
@@ -871,21 +869,22 @@ class ExecutableParams:
         the stone (0.3: 3.12 -> 3.38); ``weight_safety`` carries the margin for a lower
         friction instead (3 at 0.5 ~ 1.8 at 0.3).
     rest_depth_m : float
-        A pad rests on the outermost surface in front of it (0: off):
+        Opt-in (0: off, the default). A pad rests on the outermost surface in front of it:
         a pair whose best pose fails the ``cloud`` or ``pad_overlap`` check is tried again
         with each contact moved out along the closing axis to the outermost cloud point at
         most this far outside its contact plane and within half a pad length of the
         contact line (a can's rim around its recessed end, a lid's lip, scan noise on a
         flat face), so that the pads close on what they would touch first. The grasp then
         carries those contacts (``Grasp.p1``, ``p2``, ``width``); points farther out stay
-        obstacles. 0.010: the pads' pre-grasp margin per side
-        (``GripperParams.open_margin_m``, the depth within which an opening pad can meet
+        obstacles. The setting measured is 0.010, the pads' pre-grasp margin per side
+        (``GripperParams.open_margin_m``: the depth within which an opening pad can meet
         surface at all; not tuned). Session 13 (docs/results_suite_notes.md): `antipodal`
-        over scanner seeds 0-4, 150.6 -> 125.5 summed mean views on the held-out objects
+        over five scanner seeds 150.6 -> 125.5 summed mean views on the held-out objects
         (the cans 2.6-2.9 -> 2.0-2.3) and 159.3 -> 153.8 on the tuning ones, no cell worse;
-        of the returned grasps checked in physics one of 104 swings loose (a rim grasp on
-        the potted meat can; none of 104 without). ``NBV_DEFAULTS=session12`` and earlier:
-        0.
+        but a grasp across the potted meat can's lid and base rims swings loose in physics
+        in 1 of 8 runs of `antipodal` and of the seed vote (2 of the 160 returned grasps
+        checked at mu 0.5; none of the grasps returned without it), and what predicts it was
+        not found, so it is off.
     density_kg_m3 : float
         The density the robot assumes to turn the volume estimate (:mod:`services.grasp.com`)
         into a weight (the robot cannot measure it from range scans). 1000 kg/m^3: water, a
@@ -911,8 +910,7 @@ class ExecutableParams:
     com_estimate: str = "volume"
     design_mu: float = 0.5
     density_kg_m3: float = 1000.0
-    rest_depth_m: float = (0.0 if DEFAULTS in ("session9", "session10", "session11", "session12")
-                           else 0.010)
+    rest_depth_m: float = 0.0
 
     def __post_init__(self):
         if self.n_approaches < 1 or self.n_offsets < 1:

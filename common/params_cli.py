@@ -180,9 +180,10 @@ def add_horizon_arg(group) -> None:
 def add_rest_arg(group) -> None:
     """``--rest-depth-mm`` (read by :func:`perception_params_from_args`)."""
     group.add_argument("--rest-depth-mm", type=float, default=None, metavar="MM",
-                       help="a pad that meets the cloud at most this far in front of its "
-                            "contact closes on that surface instead of rejecting the pair "
-                            "(ExecutableParams.rest_depth_m: 10; 0: off; docs/grasping.md)")
+                       help="opt-in: a pad that meets the cloud at most this far in front of "
+                            "its contact closes on that surface instead of rejecting the pair "
+                            "(ExecutableParams.rest_depth_m; default 0: off; measured at 10, "
+                            "docs/grasping.md)")
 
 
 def add_perception_args(parser: argparse.ArgumentParser, mu: bool = True) -> None:

@@ -55,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="nbv evaluate's --horizon-tolerance-deg (docs/grasping.md, 'Views at "
                         "the horizon'; default: off)")
     p.add_argument("--rest-depth-mm", default=None,
-                   help="nbv evaluate's --rest-depth-mm (docs/grasping.md; default: the "
-                        "tree's, 10)")
+                   help="nbv evaluate's --rest-depth-mm (opt-in; docs/grasping.md; default: "
+                        "off)")
     args = p.parse_args(argv)
     extra = ([] if args.horizon_tolerance_deg is None
              else ["--horizon-tolerance-deg", str(args.horizon_tolerance_deg)])

@@ -515,17 +515,15 @@ _DEFAULTS_NOTE = """Measured in session 10 with its defaults: the strict registr
 tensor normals, and `antipodal`'s front share 0.2 (docs/architecture.md, "Defaults that
 changed"; the suite of sessions 1-9 repeats with `NBV_DEFAULTS=session9`)."""
 
-#: The defaults the executable suite's page was measured with (session 13).
-_EXECUTABLE_NOTE = """Measured in session 13 with its defaults (docs/architecture.md, "Defaults
-that changed"): the strict registration with the tensor normals and the pose prior on its
-degenerate solves, `antipodal`'s front share 0.2 and look-ahead weight 0.25, and pads that rest
-on the surface in front of a contact (`ExecutableParams.rest_depth_m` 0.01; the `oracle`,
-`seed`, `ig` and `random` rows were run just before it became the default, with
-`--executable-set rest_depth_m=0.01`, the same setting: `antipodal` run both ways took the same
-views in every run). Scanner seed 0; `antipodal` over seeds 0-4:
-[results_suite_notes.md](results_suite_notes.md), "Session 13". The page measured with session
-10's defaults (its figures repeat with `NBV_DEFAULTS=session10` and the commands below) is
-docs/results_suite.md at commit bf4991a."""
+#: The defaults the executable suite's page was measured with (session 12's, measured in
+#: session 13).
+_EXECUTABLE_NOTE = """Measured in session 13 with session 12's defaults, today's
+(docs/architecture.md, "Defaults that changed"): the strict registration with the tensor
+normals and the pose prior on its degenerate solves, `antipodal`'s front share 0.2 and
+look-ahead weight 0.25. Scanner seed 0; `antipodal` over seeds 0-4 and 0-8:
+[results_suite_notes.md](results_suite_notes.md), "Session 12" and "Session 13". The page
+measured with session 10's defaults (its figures repeat with `NBV_DEFAULTS=session10` and the
+commands below) is docs/results_suite.md at commit bf4991a."""
 
 _COMMANDS = {
     "executable": _EXECUTABLE_NOTE + """

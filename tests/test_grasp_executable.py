@@ -130,12 +130,10 @@ def test_the_gripper_is_in_the_parameter_tree_and_one_flag_switches_it():
     assert vis.below_table_tolerance_rad == pytest.approx(math.radians(1.5))
     with pytest.raises(ValueError, match="horizon-tolerance-deg"):
         perception_params_from_args(ap.parse_args(["--horizon-tolerance-deg", "-1"]))
-    # resting the pads is given in millimetres at the edge, metres inside (10 mm by default)
-    assert perception_params_from_args(ap.parse_args([])).executable.rest_depth_m == 0.010
-    ex = perception_params_from_args(ap.parse_args(["--rest-depth-mm", "0"])).executable
-    assert ex.rest_depth_m == 0.0
-    ex = perception_params_from_args(ap.parse_args(["--rest-depth-mm", "4"])).executable
-    assert ex.rest_depth_m == pytest.approx(0.004)
+    # resting the pads (opt-in) is given in millimetres at the edge, metres inside
+    assert perception_params_from_args(ap.parse_args([])).executable.rest_depth_m == 0.0
+    ex = perception_params_from_args(ap.parse_args(["--rest-depth-mm", "10"])).executable
+    assert ex.rest_depth_m == pytest.approx(0.010)
     with pytest.raises(ValueError, match="--rest-depth-mm: expected a depth >= 0"):
         perception_params_from_args(ap.parse_args(["--rest-depth-mm", "-1"]))
 
@@ -543,19 +541,19 @@ def test_pads_close_on_a_cans_rims_with_rest_depth():
     p1, p2 = [-0.045, 0.0, 0.035], [0.045, 0.0, 0.035]
     ev = _evaluation(p1, p2, [-1, 0, 0], [1, 0, 0], cloud)
     base = dict(check_unknown=False, com_estimate="surface")
-    # Without resting (session 12's check): the rims stand 5 mm outside the recessed ends,
-    # inside the pads' reach.
+    # Without resting (the default): the rims stand 5 mm outside the recessed ends, inside
+    # the pads' reach.
+    assert ExecutableParams().rest_depth_m == 0.0
     ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
-                           params=ExecutableParams(rest_depth_m=0.0, **base))
+                           params=ExecutableParams(**base))
     assert ex.reason.tolist()[0] in (CLOUD, PAD_OVERLAP) and len(ex) == 0
     # A depth short of the rim leaves it an obstacle.
     ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
                            params=ExecutableParams(rest_depth_m=0.003, **base))
     assert len(ex) == 0
-    # Resting on the rims (the default): executable, contacts on the rim planes, 100 mm apart.
-    assert ExecutableParams().rest_depth_m == 0.010
+    # Resting on the rims: executable, contacts on the rim planes, 100 mm apart.
     ex = executable_grasps(ev, cloud, np.tile([0.0, 0.0, 1.0], (len(cloud), 1)),
-                           params=ExecutableParams(**base))
+                           params=ExecutableParams(rest_depth_m=0.010, **base))
     assert ex.reason.tolist() == [EXECUTABLE] and ex.rested.tolist() == [True]
     np.testing.assert_allclose(ex.p1[0, 0], -0.050, atol=1e-9)
     np.testing.assert_allclose(ex.p2[0, 0], 0.050, atol=1e-9)

@@ -84,13 +84,12 @@ def test_nbv_grasp_with_the_refinement_fuses_the_model_again(tmp_path):
 
 def _tree_under(value: str) -> subprocess.CompletedProcess:
     code = ("from common.params import RegistrationParams, LENIENT_REGISTRATION, "
-            "STRICT_REGISTRATION, DEFAULTS, ExecutableParams\n"
+            "STRICT_REGISTRATION, DEFAULTS\n"
             "from services.planner.strategies import AntipodalParams\n"
             "p = RegistrationParams()\n"
             "print(DEFAULTS, p == LENIENT_REGISTRATION, STRICT_REGISTRATION.normals_method, "
             "STRICT_REGISTRATION.resolve_starts, AntipodalParams().front_share_scale, "
-            "AntipodalParams().lookahead_weight, p.prior_weight, "
-            "ExecutableParams().rest_depth_m)\n")
+            "AntipodalParams().lookahead_weight, p.prior_weight)\n")
     import os
 
     env = {**os.environ, "NBV_DEFAULTS": value}
@@ -103,16 +102,14 @@ def test_nbv_defaults_session9_restores_the_defaults_of_sessions_1_to_9():
     # environment of their commands (docs/architecture.md, "Defaults that changed")
     old = _tree_under("session9")
     assert old.returncode == 0, old.stderr
-    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05", "0.5", "0.0",
-                                 "0.0"]
+    assert old.stdout.split() == ["session9", "True", "legacy", "3", "0.05", "0.5", "0.0"]
     now = _tree_under("")
     assert now.returncode == 0, now.stderr
-    assert now.stdout.split() == ["session13", "False", "tensor", "3", "0.2", "0.25", "0.001",
-                                  "0.01"]
+    assert now.stdout.split() == ["session12", "False", "tensor", "3", "0.2", "0.25", "0.001"]
     bad = _tree_under("session8")
     assert bad.returncode != 0
-    assert ("NBV_DEFAULTS: expected one of ('session13', 'session12', 'session11', "
-            "'session10', 'session9') (or unset), got 'session8'") in bad.stderr
+    assert ("NBV_DEFAULTS: expected one of ('session12', 'session11', 'session10', "
+            "'session9') (or unset), got 'session8'") in bad.stderr
 
 
 def test_nbv_defaults_session10_restores_session_10s_planner():
@@ -120,8 +117,7 @@ def test_nbv_defaults_session10_restores_session_10s_planner():
     # measured in session 10 reproduce with NBV_DEFAULTS=session10
     ten = _tree_under("session10")
     assert ten.returncode == 0, ten.stderr
-    assert ten.stdout.split() == ["session10", "False", "tensor", "3", "0.2", "0.5", "0.0",
-                                 "0.0"]
+    assert ten.stdout.split() == ["session10", "False", "tensor", "3", "0.2", "0.5", "0.0"]
 
 
 def test_nbv_defaults_session11_restores_session_11s_registration():
@@ -129,17 +125,7 @@ def test_nbv_defaults_session11_restores_session_11s_registration():
     # the figures measured in session 11 reproduce with NBV_DEFAULTS=session11
     eleven = _tree_under("session11")
     assert eleven.returncode == 0, eleven.stderr
-    assert eleven.stdout.split() == ["session11", "False", "tensor", "3", "0.2", "0.25", "0.0",
-                                     "0.0"]
-
-
-def test_nbv_defaults_session12_restores_session_12s_grasp_check():
-    # session 13 let the pads rest on the surface in front of a contact (rest_depth_m 0 ->
-    # 0.01); the figures measured in session 12 reproduce with NBV_DEFAULTS=session12
-    twelve = _tree_under("session12")
-    assert twelve.returncode == 0, twelve.stderr
-    assert twelve.stdout.split() == ["session12", "False", "tensor", "3", "0.2", "0.25",
-                                     "0.001", "0.0"]
+    assert eleven.stdout.split() == ["session11", "False", "tensor", "3", "0.2", "0.25", "0.0"]
 
 
 def test_the_fusion_service_reports_its_rule_by_name():

@@ -22,7 +22,7 @@ surface the pads rest on) are ignored for the pads and fingers; the palm sees ev
 A rejected pair is given the reason of the check at which its *most successful* pose failed
 (later in the list above = more successful).
 
-A pad closes on what it meets first (``ExecutableParams.rest_depth_m``, 10 mm): a pair that
+Opt-in, a pad closes on what it meets first (``ExecutableParams.rest_depth_m``): a pair that
 fails the ``cloud`` or ``pad_overlap`` check is tried again with each contact moved out along
 the closing axis to the outermost cloud point at most that far outside its contact plane and
 within half a pad length of the closing line (:func:`rest_contacts`; a can's rim around its
