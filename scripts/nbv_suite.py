@@ -323,10 +323,16 @@ def set_registration(ap, items: list[str]) -> None:
 def set_executable(ap, items: list[str]) -> None:
     """``--executable-set``: these ``ExecutableParams`` fields for every run of this process
     (:data:`EXECUTABLE_SET`, read by :func:`params`)."""
+    import dataclasses
+
     from common.params import ExecutableParams
 
-    EXECUTABLE_SET.update(_field_values(ap, "--executable-set", ExecutableParams(), items,
-                                        strings=True))
+    kw = _field_values(ap, "--executable-set", ExecutableParams(), items, strings=True)
+    try:  # the values' ranges too, before any run starts
+        dataclasses.replace(ExecutableParams(), **kw)
+    except ValueError as err:
+        ap.error(f"--executable-set: {err}")
+    EXECUTABLE_SET.update(kw)
 
 
 def main() -> int:

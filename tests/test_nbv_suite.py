@@ -171,6 +171,24 @@ def test_registration_overrides_reach_every_condition(suite, monkeypatch):
     assert suite.overrides()["registration"]["normals_method"] == "tensor"
 
 
+def test_executable_overrides_reach_every_condition(suite, monkeypatch):
+    import argparse
+
+    monkeypatch.setattr(suite, "REGISTRATION_SET", {})
+    monkeypatch.setattr(suite, "ANTIPODAL_SET", {})
+    monkeypatch.setattr(suite, "EXECUTABLE_SET", {})
+    ap = argparse.ArgumentParser()
+    suite.set_executable(ap, ["rest_depth_m=1/100"])
+    for cname in suite.SUITE:
+        _, perc = suite.params(suite.SUITE[cname], "executable")
+        assert perc.executable.rest_depth_m == 0.01
+        assert perc.executable.contact_tol_m == 3e-3  # the other fields keep the tree's
+    assert suite.overrides() == {"executable": {"rest_depth_m": 0.01}}
+    for bad in ("nope=1", "rest_depth_m=x", "rest_depth_m=-1", "rank_by=best"):
+        with pytest.raises(SystemExit):
+            suite.set_executable(ap, [bad])
+
+
 def test_a_bad_text_field_names_what_was_expected(suite, capsys):
     import argparse
 
