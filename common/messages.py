@@ -155,7 +155,10 @@ class Grasp:
     negative = the contacts near the fingertips); ``None`` where the grasp was not checked
     (schema version 2). ``q_gravity_design``: ``q_gravity`` at the search's design friction
     (``ExecutableParams.design_mu``), the measure of the executable criterion's weight rule
-    (schema version 4).
+    (schema version 4). With ``ExecutableParams.rest_depth_m`` (opt-in) an executable grasp's
+    ``p1``, ``p2`` and ``width`` may be its patches' contacts moved out along the closing axis
+    to the surface the pads close on first (services.grasp.executable.rest_contacts); the
+    other report fields stay the patches'.
     """
 
     p1: np.ndarray = array_field("float64", (3,))
