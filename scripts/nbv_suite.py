@@ -268,7 +268,8 @@ HEADER = ("| condition | object | strategy | runs | success | within 2 | within 
 def _field_values(ap, flag: str, defaults, items: list[str], strings: bool = False) -> dict:
     """``NAME=VALUE`` items as ``{name: value}`` for the numeric fields of the dataclass
     instance ``defaults`` (fractions allowed for floats) and, with ``strings``, its text
-    fields (checked by building the dataclass with the value); a usage error otherwise."""
+    fields; a usage error otherwise, and for values the dataclass itself refuses (checked by
+    building it with them, before any run starts)."""
     import dataclasses
     from fractions import Fraction
 
@@ -294,6 +295,10 @@ def _field_values(ap, flag: str, defaults, items: list[str], strings: bool = Fal
             kinds = "NUMBER or TEXT" if strings else "NUMBER"
             ap.error(f"{flag}: expected NAME={kinds} with NAME a field of "
                      f"{type(defaults).__name__}, got {item!r}")
+    try:
+        dataclasses.replace(defaults, **kw)
+    except ValueError as err:
+        ap.error(f"{flag}: {err}")
     return kw
 
 
@@ -323,16 +328,10 @@ def set_registration(ap, items: list[str]) -> None:
 def set_executable(ap, items: list[str]) -> None:
     """``--executable-set``: these ``ExecutableParams`` fields for every run of this process
     (:data:`EXECUTABLE_SET`, read by :func:`params`)."""
-    import dataclasses
-
     from common.params import ExecutableParams
 
-    kw = _field_values(ap, "--executable-set", ExecutableParams(), items, strings=True)
-    try:  # the values' ranges too, before any run starts
-        dataclasses.replace(ExecutableParams(), **kw)
-    except ValueError as err:
-        ap.error(f"--executable-set: {err}")
-    EXECUTABLE_SET.update(kw)
+    EXECUTABLE_SET.update(_field_values(ap, "--executable-set", ExecutableParams(), items,
+                                        strings=True))
 
 
 def main() -> int:

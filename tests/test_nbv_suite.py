@@ -160,7 +160,8 @@ def test_registration_overrides_reach_every_condition(suite, monkeypatch):
     _, perc = suite.params(suite.SUITE["x35"], "executable", "strict")
     assert perc.registration.resolve_starts == STRICT_REGISTRATION.resolve_starts
     assert perc.registration.prior_weight == 0.01
-    for bad in ("nope=1", "prior_weight=x", "normals_method=1", "normals_method=fast"):
+    for bad in ("nope=1", "prior_weight=x", "normals_method=1", "normals_method=fast",
+                "prior_weight=-1", "prior_min_frozen=7"):
         with pytest.raises(SystemExit):
             suite.set_registration(ap, [bad])
     assert suite.overrides() == {"registration": {"prior_weight": 0.01, "max_iterations": 20}}
