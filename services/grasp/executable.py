@@ -435,6 +435,14 @@ def _palm_pass(kind, O, infl, L, stage, clearance, mid, a, e0, e1, xbox, zbox, h
     clearance[rows] = np.minimum(clearance[rows], d)
 
 
+def _pair_stages(stage):
+    """``(passed (B, k*c), pair stage (B,))`` of :func:`check_poses`' stages: a pair passes
+    when any pose does, else it gets its most successful pose's stage (the largest)."""
+    flat = stage.reshape(stage.shape[0], -1)
+    passed = flat == _PASSED
+    return passed, np.where(passed.any(axis=1), _PASSED, flat.max(axis=1))
+
+
 def rest_contacts(tree, points, p1, p2, depth_m: float, radius_m: float):
     """Contacts moved out to the outermost surface in front of them (``rest_depth_m``).
 
@@ -566,10 +574,7 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
     K, C = angles.size, offsets.size
     found_rows, found_k, found_c, found_T, found_clear = [], [], [], [], []
     found_p1, found_p2, found_rested = [], [], []
-    tree = None
-    if params.rest_depth_m > 0 and n:
-        from scipy.spatial import cKDTree
-        tree = cKDTree(P)
+    tree = None  # of the cloud, built when a pair first needs resting (rest_depth_m)
     examined, reasons = [], []
     limit = params.max_executable
     p1_all, p2_all, w_all = ev.p1, ev.p2, ev.width
@@ -580,13 +585,15 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
         c1, c2 = p1_all[rows].copy(), p2_all[rows].copy()
         stage, clear, T = check_poses({"p1": c1, "p2": c2, "width": w_all[rows]}, P, U, infl,
                                       gripper, params, approach_m, palm_obstacles)
-        flat_stage = stage.reshape(rows.size, K * C)
-        passed = flat_stage == _PASSED
-        pair_stage = np.where(passed.any(axis=1), _PASSED, flat_stage.max(axis=1))
+        passed, pair_stage = _pair_stages(stage)
         rested = np.zeros(rows.size, dtype=bool)
-        if tree is not None:
+        again = (np.flatnonzero((pair_stage == CLOUD) | (pair_stage == PAD_OVERLAP))
+                 if params.rest_depth_m > 0 else np.zeros(0, dtype=np.int64))
+        if again.size:
             # Pads that met the cloud in front of a contact: close on that surface instead.
-            again = np.flatnonzero((pair_stage == CLOUD) | (pair_stage == PAD_OVERLAP))
+            if tree is None:
+                from scipy.spatial import cKDTree
+                tree = cKDTree(P)
             q1, q2, h = rest_contacts(tree, P, c1[again], c2[again], params.rest_depth_m,
                                       0.5 * gripper.pad_length_m)
             moved = h.max(axis=1) > 0
@@ -595,16 +602,14 @@ def executable_grasps(evaluation, points, view_dirs, gripper: GripperParams = RO
                 st2, cl2, T2 = check_poses({"p1": q1, "p2": q2,
                                             "width": np.linalg.norm(q2 - q1, axis=1)}, P, U,
                                            infl, gripper, params, approach_m, palm_obstacles)
-                ok = (st2 == _PASSED).any(axis=(1, 2))
-                better = ok | (st2.reshape(again.size, -1).max(axis=1) > pair_stage[again])
-                for i in np.flatnonzero(better):
+                _, stage2 = _pair_stages(st2)
+                ok = stage2 == _PASSED
+                for i in np.flatnonzero(stage2 > pair_stage[again]):  # more successful
                     r = again[i]
                     stage[r], clear[r], T[r] = st2[i], cl2[i], T2[i]
                     if ok[i]:
                         c1[r], c2[r], rested[r] = q1[i], q2[i], True
-                flat_stage = stage.reshape(rows.size, K * C)
-                passed = flat_stage == _PASSED
-                pair_stage = np.where(passed.any(axis=1), _PASSED, flat_stage.max(axis=1))
+                passed, pair_stage = _pair_stages(stage)
         # Best pose: largest (capped) clearance, then deepest pad, then nearest straight down.
         down_rank = np.minimum(np.arange(K), K - np.arange(K))            # 0 = straight down
         key = (np.round(clear.reshape(rows.size, K * C) / 1e-5)
