@@ -2,7 +2,9 @@
 graph started once from each of several code trees, all up at once (idle, a graph costs next
 to nothing), then one grasp search on each graph in turn, each beside an in-process run, so
 every tree sees the same load; prints per tree the median over the services and the median
-of the paired ratios (distributed / the in-process run just before it).
+of the paired ratios (distributed / the in-process run just before it). Each timed run starts
+once this process and the graphs are quiet (``--settle``; ``services.bench.distributed.settle``:
+the in-process loop's OpenBLAS thread spins ~0.1 s after it returns).
 
     .venv/bin/python scripts/bench_transport_ab.py --tree before=/tmp/before \\
         --tree after=. --repeats 40 [--trace DIR]
@@ -80,11 +82,16 @@ def main(argv=None) -> int:
     p.add_argument("--repeats", type=int, default=40, help="timed runs per tree (40)")
     p.add_argument("--object", default="block")
     p.add_argument("--trace", default=None, metavar="DIR", help="trace each graph to DIR")
+    p.add_argument("--settle", type=float, default=None, metavar="S",
+                   help="before each timed run, wait up to S seconds for this process and "
+                        "the graphs to go quiet (services.bench.distributed.settle; default "
+                        "its SETTLE_MAX_S; 0: not at all, the measure before session 14)")
     a = p.parse_args(argv)
 
     from common.params import LoopParams, PerceptionParams
     from common.transport import open_session
     from common.zenoh_config import make_config
+    from services.bench.distributed import SETTLE_MAX_S, settle
     from services.commands.scan import scanner_from_args
     from services.planner.loop import initial_rows, run_search
     from services.planner.planner import make_strategy
@@ -126,14 +133,23 @@ def main(argv=None) -> int:
             ns = argparse.Namespace(initial="0", strategy="seed", seed=0, threshold=None,
                                     max_views=None)
             runs: dict[str, list] = {n: [] for n in stacks}
+            wait_s = SETTLE_MAX_S if a.settle is None else a.settle
+            pids = [os.getpid()] + [c.pid for st in stacks.values() for c in st.children]
+
+            def quiet() -> None:
+                if wait_s > 0:
+                    settle(pids, max_s=wait_s)
+
             for k in range(a.repeats + 1):  # the first round untimed
                 order = list(stacks) if k % 2 == 0 else list(stacks)[::-1]
                 for name in order:
+                    quiet()
                     t = time.perf_counter()
                     run_search(scanner, row, make_strategy("seed", loop, 0), loop, perception,
                                run_id=f"ab-local-{k}")
                     local = time.perf_counter() - t
                     req = run_request_from_args(ns, make_run_id(f"ab-{name}-{k}"))
+                    quiet()
                     t = time.perf_counter()
                     request_run(sessions[name], stacks[name].keys, req, 120,
                                 check=stacks[name].check)

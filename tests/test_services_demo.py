@@ -95,3 +95,7 @@ def test_bench_distributed_prints_both_figures():
                                             if k != "recorder"))
     assert doc["cpu_ratio"] == pytest.approx(cpu["path"] / cpu["in_process"])
     assert "CPU per run (ms, medians): in process" in table
+    # each side started once the benchmark's processes were quiet, and says how long it took
+    assert doc["settle_max_s"] == 1.0 and set(doc["settle_ms"]) == {"in_process", "distributed"}
+    assert all(0 < v <= 1e3 * doc["settle_max_s"] + 200 for v in doc["settle_ms"].values())
+    assert "settled before each run (medians)" in table

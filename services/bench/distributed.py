@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import threading
 import time
 
 from services.runtime.demo import run_request_from_args
@@ -60,17 +61,19 @@ def breakdown(events: list, t0: float, t1: float, run_id: str) -> dict:
     return out
 
 
-def cpu_s(pid: int) -> float | None:
+def cpu_s(pid: int, skip_tid: int | None = None) -> float | None:
     """CPU seconds (user + system) the threads of process ``pid`` have run so far, from
     ``/proc/<pid>/task/*/schedstat`` (nanoseconds; Linux only: ``None`` elsewhere or for a
-    process that is gone). A thread that exits in between is missed; the services' threads
-    live as long as their process."""
+    process that is gone), without thread ``skip_tid``'s. A thread that exits in between is
+    missed; the services' threads live as long as their process."""
     total, found = 0, False
     try:
         tasks = os.listdir(f"/proc/{pid}/task")
     except OSError:
         return None
     for tid in tasks:
+        if skip_tid is not None and tid == str(skip_tid):
+            continue
         try:
             with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
                 total += int(f.read().split()[0])
@@ -78,6 +81,51 @@ def cpu_s(pid: int) -> float | None:
         except (OSError, ValueError, IndexError):
             continue
     return total / 1e9 if found else None
+
+
+#: :func:`settle`: a window of this many seconds ...
+SETTLE_WINDOW_S = 0.02
+#: ... in which the benchmark's processes together ran less than this share of one core ...
+SETTLE_BUSY = 0.1
+#: ... waited for at most this long (then timed anyway; also the pause where /proc is absent).
+SETTLE_MAX_S = 1.0
+
+
+def settle(pids, window_s: float = SETTLE_WINDOW_S, busy: float = SETTLE_BUSY,
+           max_s: float = SETTLE_MAX_S) -> float:
+    """Wait until the processes ``pids`` (this one among them: its calling thread is not
+    counted) have together run less than ``busy`` of one core over ``window_s``, or
+    ``max_s`` has passed; the seconds waited.
+
+    Each side of an alternating benchmark then starts on cores the other side has left: the
+    in-process loop's numpy (OpenBLAS) worker threads spin for about 0.1 s after its last
+    matrix call, a full core of two, and started at once the services' run shared the host
+    with them (docs/deploy.md, "Transport cost", session 14). Where ``/proc`` is absent, a
+    plain pause of ``max_s``.
+    """
+    me = threading.get_native_id()
+    t0 = time.perf_counter()
+
+    def used() -> float | None:
+        total = 0.0
+        for pid in pids:
+            c = cpu_s(pid, me if pid == os.getpid() else None)
+            if c is None and pid == os.getpid():
+                return None
+            total += c or 0.0
+        return total
+
+    before = used()
+    if before is None:
+        time.sleep(max_s)
+        return max_s
+    while time.perf_counter() - t0 < max_s:
+        time.sleep(window_s)
+        now = used()
+        if now - before < busy * window_s:
+            break
+        before = now
+    return time.perf_counter() - t0
 
 
 def _cpu_of(children) -> dict:
@@ -102,13 +150,17 @@ def _local_breakdown(trace, capture_s: list, wall_s: float) -> dict:
 
 def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, repeats: int = 9,
                       out_dir: str | None = None, log_level: str = "WARNING", out=None,
-                      threads: int | None = None, trace: bool = True) -> dict:
+                      threads: int | None = None, trace: bool = True,
+                      settle_max_s: float = SETTLE_MAX_S) -> dict:
     """Wall time of one grasp search over the services (after start-up) beside the same search
     in process; prints a table on ``out`` (default stderr, so that a caller's ``--json`` stays
     one object) and returns the figures (seconds, medians over ``repeats``).
 
     Both sides run once untimed first (the scanner builds its ray-casting scene on the first
-    capture), then alternate, so a shared host's changing load hits both alike.
+    capture), then alternate, so a shared host's changing load hits both alike; before each
+    timed run the benchmark's processes are let :func:`settle` (up to ``settle_max_s``; 0:
+    not at all, the old measure), so that neither side runs on the other's leftover threads
+    (``settle_ms``: the medians waited before each side).
     ``distributed_s`` is RunRequest sent -> RunResult received; ``recorded_s`` also waits for
     the recorder to close the ``.rrd``; ``ratio`` is the median of the runs' paired ratios.
     ``threads``: the services' ``supervisor.threads`` (``None``: the config's).
@@ -178,9 +230,17 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
                     captures.append(time.perf_counter() - t)
 
             scanner.capture = timed_capture
+            pids = [os.getpid()] + [ch.pid for ch in stack.children]
+            settled: dict = {"in_process": [], "distributed": []}
+
+            def quiet(side: str) -> None:
+                if settle_max_s > 0:
+                    settled[side].append(settle(pids, max_s=settle_max_s))
+
             # Alternate the two so that a shared host's changing load hits both alike.
             for k in range(repeats + 1):
                 captures.clear()
+                quiet("in_process")
                 t, c = time.perf_counter(), time.process_time()
                 trace = run_search(scanner, row, make_strategy("seed", loop, seed), loop,
                                    perception, run_id=f"bench-local-{k}")
@@ -188,6 +248,7 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
                 cpu_local.append(1e3 * (time.process_time() - c))
                 local_parts.append(_local_breakdown(trace, list(captures), local[-1]))
                 req = run_request_from_args(ns, make_run_id(f"bench{k}"))
+                quiet("distributed")
                 c = _cpu_of(stack.children)
                 t = time.perf_counter()
                 result = request_run(session, stack.keys, req, 120.0, check=stack.check)
@@ -215,7 +276,9 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
     doc = {"object": obj, "initial": initial, "seed": seed, "repeats": repeats,
            "views": len(trace.result.views), **med, "ratio": ratio,
            "target_ratio": TARGET_RATIO, "cores": os.cpu_count(),
-           "threads": config.supervisor.threads}
+           "threads": config.supervisor.threads, "settle_max_s": settle_max_s}
+    if settle_max_s > 0:
+        doc["settle_ms"] = {side: 1e3 * float(np.median(v[1:])) for side, v in settled.items()}
     runs = cpu_remote[1:]
     if runs and all(runs):
         names = [n for n in runs[0] if all(n in r for r in runs)]
@@ -240,6 +303,12 @@ def bench_distributed(obj: str = "block", initial: str = "0", seed: int = 0, rep
           f"{doc['ratio']:.2f} (target <= {TARGET_RATIO:g}: "
           f"{'met' if doc['ratio'] <= TARGET_RATIO else 'NOT met'})", file=out)
     print(f"  + recording closed  {1e3 * med['recorded_s']:8.1f} ms", file=out)
+    if "settle_ms" in doc:
+        print(f"  settled before each run (medians): in process "
+              f"{doc['settle_ms']['in_process']:.0f} ms, distributed "
+              f"{doc['settle_ms']['distributed']:.0f} ms (--settle {settle_max_s:g})", file=out)
+    else:
+        print("  not settled between runs (--settle 0)", file=out)
     if "cpu_ms" in doc:
         cpu, svc = doc["cpu_ms"], doc["cpu_ms"]["services"]
         parts_text = " + ".join(f"{n} {v:.1f}" for n, v in svc.items() if n != "recorder")
@@ -271,12 +340,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=None, metavar="N",
                    help="compute threads per service process (supervisor.threads; default: "
                         "the config's, 1; 0: the libraries' defaults)")
+    p.add_argument("--settle", type=float, default=SETTLE_MAX_S, metavar="S",
+                   help=f"before each timed run, wait up to S seconds for the benchmark's "
+                        f"processes to go quiet ({SETTLE_MAX_S:g}; 0: start each run at once, "
+                        f"the measure before session 14)")
     p.add_argument("--no-trace", action="store_true",
                    help="do not trace the services (no 'where the time goes' table)")
     p.add_argument("--json", action="store_true", help="also print the figures as JSON")
     args = p.parse_args(argv)
     doc = bench_distributed(args.object, args.initial, args.seed, args.repeats, out=sys.stdout,
-                            threads=args.threads, trace=not args.no_trace)
+                            threads=args.threads, trace=not args.no_trace,
+                            settle_max_s=args.settle)
     if args.json:
         print(json.dumps(doc))
     return 0
