@@ -3,6 +3,7 @@ benchmark's processes have gone quiet (docs/deploy.md, "Transport cost", session
 
 from __future__ import annotations
 
+import contextlib
 import os
 import subprocess
 import sys
@@ -20,25 +21,26 @@ SPIN = "import sys, time\nt = time.perf_counter()\nwhile time.perf_counter() - t
        "print('done', flush=True)\ntime.sleep(30)\n"
 
 
-def _child(seconds: float) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-c", SPIN.format(s=seconds)],
-                            stdout=subprocess.PIPE, text=True)
-
-
-def test_an_idle_process_is_quiet_at_once():
-    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+@contextlib.contextmanager
+def _child(code: str):
+    """A Python child running ``code``, killed on leaving."""
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     try:
-        time.sleep(0.3)  # past the interpreter's start
-        assert settle([proc.pid], max_s=1.0) < 0.5
+        time.sleep(0.1)  # into the code, past most of the interpreter's start
+        yield proc
     finally:
         proc.kill()
         proc.wait()
 
 
+def test_an_idle_process_is_quiet_at_once():
+    with _child("import time; time.sleep(30)") as proc:
+        time.sleep(0.2)
+        assert settle([proc.pid], max_s=1.0) < 0.5
+
+
 def test_it_waits_for_a_spinning_process_to_stop():
-    proc = _child(0.6)
-    try:
-        time.sleep(0.1)
+    with _child(SPIN.format(s=0.6)) as proc:
         waited = settle([proc.pid], max_s=3.0)
         # the child stopped spinning during the wait: it printed, and uses no CPU now
         assert proc.stdout.readline().strip() == "done"
@@ -46,20 +48,12 @@ def test_it_waits_for_a_spinning_process_to_stop():
         c0 = cpu_s(proc.pid)
         time.sleep(0.1)
         assert cpu_s(proc.pid) - c0 < 0.02
-    finally:
-        proc.kill()
-        proc.wait()
 
 
 def test_it_gives_up_after_max_s():
-    proc = _child(30.0)
-    try:
-        time.sleep(0.1)
+    with _child(SPIN.format(s=30.0)) as proc:
         waited = settle([proc.pid], max_s=0.3)
         assert 0.3 <= waited < 0.8
-    finally:
-        proc.kill()
-        proc.wait()
 
 
 def test_a_busy_thread_of_this_process_counts():
