@@ -100,7 +100,8 @@ class ScanCache:
         return scan
 
     def put(self, req: ScanRequest, scan: Scan) -> None:
-        """Remember (and log, fsync'ed, before anyone sees it) a scan just captured."""
+        """Remember (and log before anyone sees it; fsync'ed with ``NBV_RUN_LOG_FSYNC=1``) a scan
+        just captured."""
         log = self._log(req.run_id)
         if log is not None:
             own = self._own.get(req.run_id)
