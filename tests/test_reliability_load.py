@@ -32,6 +32,8 @@ K = KeySpace()
 N_CLOUDS = 200
 N_POINTS = 200_000
 RUN_ID = "load"
+#: Seconds without a new sample at fusion after which the rest count as lost.
+STALL_S = 30.0
 
 
 def cloud(view_id: int, points: np.ndarray) -> Scan:
@@ -73,10 +75,18 @@ def test_a_burst_of_200_large_clouds_reaches_fusion_without_a_loss():
                 publish(session, K.scan(RUN_ID, i + 1), cloud(i + 1, points))
                 sent += 1
             t_pub = time.perf_counter() - t0
-            counts, deadline = fusion_counts(session), time.monotonic() + 60
-            while counts["received"] < N_CLOUDS and time.monotonic() < deadline:
+            # Wait while fusion makes progress: a loss shows as the count stopping short of
+            # N_CLOUDS; a slow host only as a slower count (a fixed 60 s once ran out on a
+            # host that went 17x slower for a minute, 199 of 200 received and still rising).
+            counts = fusion_counts(session)
+            seen, stalled_at, give_up = counts["received"], time.monotonic(), \
+                time.monotonic() + 600
+            while counts["received"] < N_CLOUDS and time.monotonic() < give_up and \
+                    time.monotonic() - stalled_at < STALL_S:
                 time.sleep(0.05)
                 counts = fusion_counts(session)
+                if counts["received"] > seen:
+                    seen, stalled_at = counts["received"], time.monotonic()
             t_all = time.perf_counter() - t0
             time.sleep(0.5)  # let the last error reports arrive (they are not the proof)
             counts = fusion_counts(session)
