@@ -136,20 +136,16 @@ def main(argv=None) -> int:
             wait_s = SETTLE_MAX_S if a.settle is None else a.settle
             pids = [os.getpid()] + [c.pid for st in stacks.values() for c in st.children]
 
-            def quiet() -> None:
-                if wait_s > 0:
-                    settle(pids, max_s=wait_s)
-
             for k in range(a.repeats + 1):  # the first round untimed
                 order = list(stacks) if k % 2 == 0 else list(stacks)[::-1]
                 for name in order:
-                    quiet()
+                    settle(pids, max_s=wait_s)
                     t = time.perf_counter()
                     run_search(scanner, row, make_strategy("seed", loop, 0), loop, perception,
                                run_id=f"ab-local-{k}")
                     local = time.perf_counter() - t
                     req = run_request_from_args(ns, make_run_id(f"ab-{name}-{k}"))
-                    quiet()
+                    settle(pids, max_s=wait_s)
                     t = time.perf_counter()
                     request_run(sessions[name], stacks[name].keys, req, 120,
                                 check=stacks[name].check)

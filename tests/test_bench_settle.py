@@ -76,6 +76,13 @@ def test_a_busy_thread_of_this_process_counts():
     assert settle([os.getpid()], max_s=1.0) < 0.5
 
 
+def test_no_settling_returns_at_once_even_beside_a_busy_process():
+    with _child(SPIN.format(s=30.0)) as proc:
+        t = time.perf_counter()
+        assert settle([proc.pid], max_s=0) == 0.0
+        assert time.perf_counter() - t < 0.01
+
+
 def test_a_process_that_is_gone_counts_as_quiet():
     proc = subprocess.Popen([sys.executable, "-c", "pass"])
     proc.wait()

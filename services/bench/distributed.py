@@ -95,7 +95,7 @@ def settle(pids, window_s: float = SETTLE_WINDOW_S, busy: float = SETTLE_BUSY,
            max_s: float = SETTLE_MAX_S) -> float:
     """Wait until the processes ``pids`` (this one among them: its calling thread is not
     counted) have together run less than ``busy`` of one core over ``window_s``, or
-    ``max_s`` has passed; the seconds waited.
+    ``max_s`` has passed; the seconds waited (0 at once for ``max_s <= 0``: no settling).
 
     Each side of an alternating benchmark then starts on cores the other side has left: the
     in-process loop's numpy (OpenBLAS) worker threads spin for about 0.1 s after its last
@@ -103,6 +103,8 @@ def settle(pids, window_s: float = SETTLE_WINDOW_S, busy: float = SETTLE_BUSY,
     with them (docs/deploy.md, "Transport cost", session 14). Where ``/proc`` is absent, a
     plain pause of ``max_s``.
     """
+    if max_s <= 0:
+        return 0.0
     me = threading.get_native_id()
     t0 = time.perf_counter()
 
